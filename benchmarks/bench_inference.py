@@ -2,8 +2,8 @@
 
 Run::
 
-    .venv/bin/python benchmarks/bench_inference.py            # full (a few minutes)
-    .venv/bin/python benchmarks/bench_inference.py --quick    # smaller repeats
+    .venv/bin/python benchmarks/bench_inference.py            # full (under a minute)
+    .venv/bin/python benchmarks/bench_inference.py --quick    # smaller repeats and sizes
 
 Sections
 --------
@@ -13,12 +13,17 @@ Sections
    differences materialised as a (B, n, n, 3) tensor per edge).
 2. Dense 64x64 heat maps with depth (quantised to 10 cm): distance-transform
    messages (``method="grid"``) against O(G^2 x G^2) messages
-   (``method="matrix"``) on the same inputs.
+   (``method="matrix"``) on the same inputs. Both are compiled kernels; the
+   O(G^2) one is itself some 15x faster than the BLAS version against which
+   issue 3's ">= 50x" goal was written.
 3. Scaling: n in {25, 64, 289, 1024} and grid side in {16, 32, 64, 128}.
 4. Peak memory (tracemalloc) for batch 64, n=289.
 
-Times are the best of a few repeats, per image. The machine may be shared:
-compare the ratios, which are measured in the same run.
+The message kernels are compiled by numba on first use (cached in
+``__pycache__``): every path is called once on a tiny problem before any
+timing, and that first-call time is printed on its own line. Times are the
+best of a few repeats, per image. The machine may be shared: compare the
+ratios, which are measured in the same run.
 """
 
 import os
@@ -39,6 +44,9 @@ from structpose.inference.grid import GridLayout  # noqa: E402
 from structpose.skeleton import K2HGD  # noqa: E402
 
 WEIGHTS = np.array([0.05, 0.01, -0.05, 0.01, 0.0, 5.0])   # pixels and metres
+# The naive DP's time on the machine of issue 3's author: the issue's
+# absolute goals were set there.
+ISSUE_NAIVE_MS = 85.0
 
 
 def naive_max_sum(unary, positions, W, skeleton):
@@ -100,11 +108,31 @@ def best_time(fn, repeat):
     return best
 
 
+def warm_up(W):
+    """Call every timed path once on a tiny problem (same dtypes): numba compiles here.
+
+    Returns the seconds taken: the JIT compile on a clean checkout, loading
+    the cached machine code from ``__pycache__`` afterwards.
+    """
+    rng = np.random.default_rng(1)
+    t0 = time.perf_counter()
+    unary, pos = window_problem(rng, 2, 5)
+    tree_max_sum(unary, pos, W, K2HGD, method="matrix")
+    tree_max_sum(unary.astype(np.float32), pos.astype(np.float32), W, K2HGD, method="matrix")
+    tree_max_sum(unary, quantise_depth(pos, 0.05), W, K2HGD, method="grid",
+                 return_max_marginals=True)
+    maps, depth = dense_problem(rng, 1, 8)
+    dense_max_sum(maps, depth, W, K2HGD, depth_step=0.1)
+    return time.perf_counter() - t0
+
+
 def main(quick=False):
     rng = np.random.default_rng(0)
     repeat = 2 if quick else 3
     W = np.tile(WEIGHTS, (K2HGD.n_joints - 1, 1))
     rows = []
+    print(f"numba first call (compile; cache load when __pycache__ has it): "
+          f"{warm_up(W):.2f} s, not counted below\n")
 
     print("== 1. candidate sets: K=19, n=289, batch 64, one thread ==")
     B = 64
@@ -125,7 +153,8 @@ def main(quick=False):
     M = GridLayout.from_positions(pos_q).n_depths
     assert np.array_equal(configs64[:n_naive], configs_naive), "matrix path differs from naive"
     assert np.array_equal(cg, cm) and np.allclose(sg, sm), "grid path differs from matrix"
-    print(f"naive broadcast DP    {t_naive * 1e3:9.2f} ms/image")
+    print(f"naive broadcast DP    {t_naive * 1e3:9.2f} ms/image   (issue 3's machine: "
+          f"~{ISSUE_NAIVE_MS:.0f} ms, this one {t_naive * 1e3 / ISSUE_NAIVE_MS:.1f}x slower)")
     print(f"matrix, float64       {t64 * 1e3:9.2f} ms/image   {t_naive / t64:6.1f}x naive")
     print(f"matrix, float32       {t32 * 1e3:9.2f} ms/image   {t_naive / t32:6.1f}x naive")
     print(f"matrix, 5 cm depth    {t_gmat * 1e3:9.2f} ms/image")
@@ -140,7 +169,7 @@ def main(quick=False):
     maps, depth = dense_problem(rng, Bd, 64)
     t_dt = best_time(lambda: dense_max_sum(maps, depth, W, K2HGD, depth_step=0.1), repeat) / Bd
     t_o2 = best_time(lambda: dense_max_sum(maps[:1], depth[:1], W, K2HGD, depth_step=0.1,
-                                           method="matrix"), 1)
+                                           method="matrix"), repeat)
     c_dt, s_dt = dense_max_sum(maps[:1], depth[:1], W, K2HGD, depth_step=0.1)
     c_o2, s_o2 = dense_max_sum(maps[:1], depth[:1], W, K2HGD, depth_step=0.1, method="matrix")
     assert np.array_equal(c_dt, c_o2) and np.allclose(s_dt, s_o2), "dense DT differs from O(G^2)"
@@ -152,7 +181,8 @@ def main(quick=False):
     W2 = W.copy()
     W2[:, 4:] = 0.0                    # no depth term: one group, a plain 2-D DT
     t_dt2 = best_time(lambda: dense_max_sum(maps, depth, W2, K2HGD), repeat) / Bd
-    t_o22 = best_time(lambda: dense_max_sum(maps[:1], depth[:1], W2, K2HGD, method="matrix"), 1)
+    t_o22 = best_time(lambda: dense_max_sum(maps[:1], depth[:1], W2, K2HGD, method="matrix"),
+                      repeat)
     print(f"without depth term: O(G^2) {t_o22 * 1e3:.1f} ms/image, 2-D DT {t_dt2 * 1e3:.1f} "
           f"ms/image, {t_o22 / t_dt2:.1f}x")
     rows.append(("dense 64x64 DT vs O(G^2)", t_o2 / t_dt, ">= 50x, <= 20 ms", t_dt))
@@ -178,9 +208,9 @@ def main(quick=False):
         mp, dp = dense_problem(rng, Bs, side)
         td = best_time(lambda: dense_max_sum(mp, dp, W, K2HGD, depth_step=0.1),
                        1 if side >= 128 else repeat) / Bs
-        if side <= 32 or (side == 64 and not quick):
+        if side <= 64 or not quick:
             to = best_time(lambda: dense_max_sum(mp[:1], dp[:1], W, K2HGD, depth_step=0.1,
-                                                 method="matrix"), 1)
+                                                 method="matrix"), 1 if side >= 128 else repeat)
             extra = f"{to * 1e3:10.1f} {to / td:7.1f}"
         else:
             extra = f"{'-':>10} {'-':>7}"
@@ -195,6 +225,8 @@ def main(quick=False):
         print(f"{label:>6}: {peak / 2 ** 20:7.1f} MB (with max-marginals; inputs "
               f"{(unary.nbytes + pos.nbytes) / 2 ** 20:.1f} MB not counted)")
         rows.append((f"peak memory {label}, MB", peak / 2 ** 20, "< 200 MB", None))
+    print("(tracemalloc does not see numba's own allocations: each kernel call's output, "
+          "(lines, n), and O(n) scratch)")
 
     print("\n== summary (ratios measured in this run) ==")
     print(f"{'comparison':<28} {'value':>9} {'goal':>18} {'ms/image':>9}")

@@ -153,3 +153,41 @@ def test_property_random_lines(n, m, a, b, seed, p_missing):
     d = t[None, :] - x[arg.clip(0)]
     chosen = np.where(arg >= 0, np.take_along_axis(f, arg.clip(0), 1) - a * d * d - b * d, -np.inf)
     np.testing.assert_allclose(chosen, D_ref, rtol=1e-12, atol=1e-9)
+
+
+def test_long_lines_with_ties_match_reference():
+    # Deep envelopes (many pops) and exact ties on integer data.
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        n, m = rng.integers(20, 60, size=2)
+        f = rng.integers(-20, 21, size=(4, n)).astype(float)
+        f[rng.random(f.shape) < 0.2] = -np.inf
+        x = np.sort(rng.choice(np.arange(-80, 80), n, replace=False)).astype(float)
+        t = np.sort(rng.integers(-90, 90, m)).astype(float)
+        a, b = float(rng.integers(0, 3)), float(rng.integers(-3, 4))
+        D, arg = distance_transform(f, a, b, coords=x, query=t)
+        D_ref, arg_ref = reference(f, a, b, x, t)
+        np.testing.assert_array_equal(D, D_ref)
+        np.testing.assert_array_equal(arg, arg_ref)
+
+
+def test_float32_matches_float64_on_integer_data():
+    rng = np.random.default_rng(4)
+    f, x, t = integer_line(rng, 6, 9, 7)
+    D64, arg64 = distance_transform(f, 1.0, -1.0, coords=x, query=t)
+    D32, arg32 = distance_transform(f.astype(np.float32), 1.0, -1.0, coords=x, query=t)
+    assert D32.dtype == np.float32
+    np.testing.assert_array_equal(D32, D64)
+    np.testing.assert_array_equal(arg32, arg64)
+
+
+def test_shared_and_per_line_coordinates_agree():
+    rng = np.random.default_rng(5)
+    f = rng.normal(size=(4, 6))
+    x = np.cumsum(rng.uniform(0.5, 2.0, size=6))
+    t = np.linspace(-1.0, 10.0, 8)
+    shared = distance_transform(f, 0.3, 0.2, coords=x, query=t)
+    per_line = distance_transform(f, 0.3, 0.2, coords=np.tile(x, (4, 1)),
+                                  query=np.tile(t, (4, 1)))
+    for s, p in zip(shared, per_line):
+        np.testing.assert_array_equal(s, p)

@@ -459,3 +459,46 @@ def test_brute_force_enumeration_order_is_lexicographic():
     # skeleton.order is (b, a): b varies slowest
     np.testing.assert_array_equal(configs[0], [[0, 0], [1, 0], [0, 1], [1, 1]])
     assert list(itertools.chain(scores[0])) == [0.0] * 4
+
+
+@pytest.mark.parametrize("depth_axis", [0, 1])
+def test_grid_pass_order_does_not_change_the_answer(depth_axis):
+    # Depth varying down the columns (resp. along the rows) makes the grid
+    # kernel transform along v (resp. u) first; both must equal the matrix path.
+    rng = np.random.default_rng(14)
+    K, rows, cols = 4, 4, 5
+    unary, pos, W, skel = random_problem(rng, K, rows, cols, B=2, signed=False)
+    grid_pos = pos.reshape(2, K, rows, cols, 3)
+    ramp = np.arange(cols if depth_axis else rows) % 3
+    grid_pos[..., 2] = ramp[None, :] if depth_axis else ramp[:, None]
+    W[:, 4:] = np.abs(W[:, 4:]) + 1                # the depth term matters
+    outs = [tree_max_sum(unary, pos, W, skel, method=m, return_max_marginals=True)
+            for m in ("grid", "matrix")]
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    np.testing.assert_allclose(outs[0][1], outs[1][1], atol=1e-9)
+    np.testing.assert_allclose(outs[0][2], outs[1][2], atol=1e-9)
+
+
+@pytest.mark.parametrize("method", ["grid", "matrix"])
+def test_shared_positions_view_equals_a_copy(method):
+    # dense_candidates returns one position array broadcast over the parts;
+    # the kernels store it once, which must not change the result.
+    rng = np.random.default_rng(15)
+    maps = rng.integers(-3, 4, size=(2, 3, 3, 4)).astype(float)
+    depth = rng.integers(0, 3, size=(2, 3, 4)) * 0.5
+    unary, pos = dense_candidates(maps, depth)
+    W = np.tile([1.0, 1.0, -1.0, 1.0, 1.0, 2.0], (2, 1))
+    shared = tree_max_sum(unary, pos, W, [-1, 0, 0], method=method, return_max_marginals=True)
+    copied = tree_max_sum(unary, np.array(pos), W, [-1, 0, 0], method=method,
+                          return_max_marginals=True)
+    for s, c in zip(shared, copied):
+        np.testing.assert_array_equal(s, c)
+
+
+def test_auto_method_follows_the_cost_model():
+    from structpose.inference.grid import GridLayout, choose_method
+    W = np.tile([0.0, 1.0, 0.0, 1.0, 0.0, 1.0], (2, 1))
+    for side, expected in ((17, "matrix"), (64, "grid")):
+        _, pos = dense_candidates(np.zeros((1, 3, side, side)), np.ones((1, side, side)))
+        grid = GridLayout.from_positions(pos, (side, side))
+        assert choose_method(grid, W, (1, 3, side * side)) == expected

@@ -7,12 +7,15 @@ query coordinates ``t_j`` along one axis::
 
 computed in O(n + m) per line from the upper envelope of the parabolas (for
 ``a > 0``; ``a = 0`` is a pure linear term whose best source is the same for
-every query). The work is vectorised over all other axes: the Python loop
-runs over the points of one line, each step acting on every line at once.
-Separable 2-D/3-D transforms are successive calls along each axis.
+every query). The loop over lines is compiled
+(:func:`structpose.inference._kernels.transform_lines`); this module checks
+the inputs and lays them out as (lines, points). Separable 2-D/3-D
+transforms are successive calls along each axis.
 """
 
 import numpy as np
+
+from ._kernels import kernel_array, transform_lines
 
 __all__ = ["distance_transform"]
 
@@ -107,13 +110,12 @@ def distance_transform(f, a, b=0.0, *, axis=-1, coords=None, query=None, return_
     if (a < 0).any():
         raise ValueError(f"a must be >= 0 (a convex quadratic cost), got min {a.min()!r}")
     b = _line_weight(b, "b", f.ndim, axis, lead, dtype)
-    F = f.reshape(-1, n)
-    X = x.reshape(-1, n).astype(dtype)
-    T = t.reshape(-1, m).astype(dtype)
+    F = kernel_array(f.reshape(-1, n))
     # +inf sources dominate every query: those lines are answered directly.
     plus = np.isposinf(F)
     plus_lines = plus.any(axis=1)
-    D, arg = _transform(np.where(plus, -np.inf, F) if plus_lines.any() else F, X, T, a, b)
+    D, arg = transform_lines(np.where(plus, -np.inf, F) if plus_lines.any() else F,
+                             _as_lines(x, dtype), _as_lines(t, dtype), a, b)
     if plus_lines.any():
         D[plus_lines] = np.inf
         arg[plus_lines] = plus[plus_lines].argmax(axis=1)[:, None]
@@ -121,6 +123,14 @@ def distance_transform(f, a, b=0.0, *, axis=-1, coords=None, query=None, return_
     if not return_argmax:
         return D
     return D, np.moveaxis(arg.reshape(lead + (m,)), -1, axis)
+
+
+def _as_lines(c, dtype):
+    """Broadcast coordinates (..., length) as (lines, length), or (1, length) if shared."""
+    if not any(c.strides[:-1]):
+        # One line broadcast to all (the usual 1-d coords): no copy per line.
+        return kernel_array(c.reshape(-1, c.shape[-1])[:1], dtype)
+    return kernel_array(c.reshape(-1, c.shape[-1]), dtype)
 
 
 def _line_weight(w, name, ndim, axis, lead, dtype):
@@ -141,125 +151,3 @@ def _line_weight(w, name, ndim, axis, lead, dtype):
     if not np.isfinite(w).all():
         raise ValueError(f"{name} must be finite")
     return w.reshape(-1).astype(dtype)
-
-
-def _transform(F, X, T, a, b):
-    """The transform of R lines, without checks.
-
-    Parameters
-    ----------
-    F : ndarray of shape (R, n)
-        Finite or ``-inf`` (no NaN, no ``+inf``).
-    X : ndarray of shape (R, n)
-        Strictly increasing source coordinates per line.
-    T : ndarray of shape (R, m)
-        Non-decreasing query coordinates per line.
-    a, b : ndarray of shape (R,)
-        Weights per line, ``a >= 0``.
-
-    Returns
-    -------
-    D : ndarray of shape (R, m)
-    arg : ndarray of shape (R, m), intp
-        Best source index, -1 where ``D`` is ``-inf``.
-    """
-    D = np.full(T.shape, -np.inf, F.dtype)
-    arg = np.full(T.shape, -1, np.intp)
-    # Lines without a finite source (common in depth-grouped volumes) stay -inf.
-    has = np.isfinite(F).any(axis=1)
-    linear = has & (a == 0)
-    if linear.any():
-        # Parallel lines: the best source does not depend on the query.
-        r = np.flatnonzero(linear)
-        best = (F[r] + b[r, None] * X[r]).argmax(axis=1)
-        top = F[r, best] + b[r] * X[r, best]
-        D[r] = top[:, None] - b[r, None] * T[r]
-        arg[r] = best[:, None]
-    envelope = has & (a > 0)
-    if envelope.any():
-        r = slice(None) if envelope.all() else np.flatnonzero(envelope)
-        ar, br, Fr, Xr, Tr = a[r, None], b[r, None], F[r], X[r], T[r]
-        src = _upper_envelope(Fr, Xr, Tr, ar, br)
-        d = Tr - np.take_along_axis(Xr, src, axis=1)
-        D[r] = np.take_along_axis(Fr, src, axis=1) - ar * d * d - br * d
-        arg[r] = src
-    return D, arg
-
-
-def _upper_envelope(F, X, T, a, b):
-    """Index of the best source for every query (R, m) via the parabola envelope.
-
-    With ``c_i = f_i - a x_i^2 + b x_i`` each source is the line
-    ``2 a x_i t + c_i`` (plus ``-a t^2 - b t``, common to all), so the
-    envelope is the upper hull of lines of increasing slope. Building it and
-    sweeping the sorted queries through it are loops over the points acting
-    on all R lines at once (points first in memory, so each step reads
-    contiguous rows); the stack tops live in (R,) arrays so a step without
-    pops gathers nothing.
-    """
-    R, n = F.shape
-    m = T.shape[1]
-    finite = np.isfinite(F).T.copy()
-    slope = np.ascontiguousarray((2 * a * X).T)
-    with np.errstate(invalid="ignore"):
-        c = np.where(finite, np.ascontiguousarray((F + (b - a * X) * X).T), -np.inf)
-    lines = np.arange(R)
-    stack_i = np.zeros((n, R), np.intp)           # source index of each envelope line
-    # start[k]: where line k starts being best; the bottom line's is NaN so
-    # that it is never popped (every comparison with NaN is False).
-    start = np.full((n + 1, R), np.inf, F.dtype)
-    size = np.zeros(R, np.intp)
-    top_c = np.full(R, -np.inf, F.dtype)
-    top_s = np.zeros(R, F.dtype)
-    top_z = np.full(R, np.nan, F.dtype)
-    z = np.empty(R, F.dtype)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        for i in range(n):
-            valid = finite[i]
-            if not valid.any():
-                continue
-            ci, si = c[i], slope[i]
-            np.divide(top_c - ci, si - top_s, out=z)
-            z[size == 0] = np.nan
-            # A top line that is nowhere strictly best any more is dropped;
-            # rare, so handled on the few lines concerned.
-            pop = np.flatnonzero(valid & (z <= top_z))
-            while pop.size:
-                k = size[pop] - 2
-                size[pop] = k + 1
-                j = stack_i[k, pop]
-                tc, ts, tz = c[j, pop], slope[j, pop], start[k, pop]
-                top_c[pop], top_s[pop], top_z[pop] = tc, ts, tz
-                zp = (tc - ci[pop]) / (si[pop] - ts)
-                z[pop] = zp
-                pop = pop[zp <= tz]
-            if valid.all():
-                stack_i[size, lines] = i
-                start[size, lines] = z
-                size += 1
-                top_c[:], top_s[:], top_z[:] = ci, si, z
-            else:
-                push = np.flatnonzero(valid)
-                k = size[push]
-                stack_i[k, push] = i
-                start[k, push] = z[push]
-                size[push] = k + 1
-                top_c[push], top_s[push], top_z[push] = ci[push], si[push], z[push]
-    start[size, lines] = np.inf
-    # Sweep the sorted queries through the envelope; a query exactly on a
-    # boundary stays with the line of smaller source index.
-    k = np.zeros(R, np.intp)
-    boundary = start[1].copy()
-    serving = np.empty((m, R), np.intp)
-    TT = np.ascontiguousarray(T.T)
-    for j in range(m):
-        tj = TT[j]
-        move = np.flatnonzero(boundary < tj)
-        while move.size:
-            km = k[move] + 1
-            k[move] = km
-            bm = start[km + 1, move]
-            boundary[move] = bm
-            move = move[bm < tj[move]]
-        serving[j] = k
-    return np.take_along_axis(stack_i, serving, axis=0).T

@@ -18,7 +18,7 @@ and the result is exact for that model).
 
 import numpy as np
 
-from .distance_transform import _transform
+from ._kernels import depth_groups, grid_messages, kernel_array
 
 __all__ = ["GridLayout", "quantise_depth", "choose_method"]
 
@@ -47,33 +47,42 @@ def quantise_depth(positions, step):
     return positions
 
 
-def _distinct_depth_count(z):
-    """Largest number of distinct values per row of z (..., n)."""
-    zs = np.sort(z.reshape(-1, z.shape[-1]), axis=1)
-    return int(((np.diff(zs, axis=1) != 0).sum(axis=1) + 1).max())
-
-
 class GridLayout:
-    """Grid coordinates of every part's candidates.
+    """Grid coordinates and depth groups of every part's candidates.
+
+    Parts that share one position array (dense heat maps, a broadcast view)
+    are stored once: the tables have ``Kt = 1`` part instead of ``K``.
 
     Attributes
     ----------
     shape : (int, int)
         ``(rows, cols)``; candidate ``i`` sits at row ``i // cols``, column
         ``i % cols``.
-    u : ndarray of shape (B, K, cols)
-    v : ndarray of shape (B, K, rows)
+    u : ndarray of shape (B, Kt, cols)
+    v : ndarray of shape (B, Kt, rows)
+    depth : ndarray of shape (B, Kt, n)
+        ``z`` of every candidate.
+    label : ndarray of shape (B, Kt, n), intp
+        Index of each candidate's depth among its part's distinct depths.
+    zeta : ndarray of shape (B, Kt, M)
+        The distinct depths, ascending (zero padded).
+    count : ndarray of shape (B, Kt), intp
+        Number of distinct depths.
     n_depths : int
-        Largest number of distinct depths among one part's candidates.
+        Largest number of distinct depths among one part's candidates (M).
     """
 
-    def __init__(self, shape, u, v, n_depths):
-        self.shape, self.u, self.v, self.n_depths = shape, u, v, n_depths
+    def __init__(self, shape, u, v, depth, label, zeta, count):
+        self.shape, self.u, self.v, self.depth = shape, u, v, depth
+        self.label, self.zeta, self.count = label, zeta, count
+        self.n_depths = int(count.max())
 
     @classmethod
     def from_positions(cls, positions, grid_shape=None, *, require=True):
         """Detect the grid; None (or ValueError when ``require``) if there is none."""
         B, K, n, _ = positions.shape
+        if K > 1 and positions.strides[1] == 0:
+            positions = positions[:, :1]            # every part has the same candidates
         if grid_shape is None:
             v_first = positions[0, 0, :, 1]
             cols = int(np.argmax(v_first != v_first[0])) if (v_first != v_first[0]).any() else n
@@ -86,7 +95,7 @@ class GridLayout:
         if rows * cols != n:
             problem = f"grid_shape {(rows, cols)} does not hold n_candidates={n}"
         else:
-            uv = positions[..., :2].reshape(B, K, rows, cols, 2)
+            uv = positions[..., :2].reshape(B, -1, rows, cols, 2)
             u, v = uv[:, :, 0, :, 0], uv[:, :, :, 0, 1]
             if not ((uv[..., 0] == u[:, :, None, :]).all()
                     and (uv[..., 1] == v[:, :, :, None]).all()):
@@ -101,7 +110,19 @@ class GridLayout:
                     "grid_shape=(rows, cols) if it cannot be inferred); use method='matrix' "
                     "otherwise")
             return None
-        return cls((rows, cols), u, v, _distinct_depth_count(positions[..., 2]))
+        Kt = u.shape[1]
+        depth = kernel_array(positions[..., 2]).reshape(B * Kt, n)
+        z_sorted = np.sort(depth, axis=1)
+        n_max = int(((np.diff(z_sorted, axis=1) != 0).sum(axis=1) + 1).max())
+        label, zeta, count = depth_groups(depth, z_sorted, n_max)
+        return cls((rows, cols), kernel_array(u), kernel_array(v),
+                   depth.reshape(B, Kt, n), label.reshape(B, Kt, n),
+                   zeta.reshape(B, Kt, n_max), count.reshape(B, Kt))
+
+    def take(self, images):
+        """The layout of the images ``images`` (an index array)."""
+        return type(self)(self.shape, self.u[images], self.v[images], self.depth[images],
+                          self.label[images], self.zeta[images], self.count[images])
 
     @staticmethod
     def check_weights(W):
@@ -112,64 +133,36 @@ class GridLayout:
                 f"deformation: method='grid' needs the du^2 and dv^2 weights (columns 1 and 3) "
                 f">= 0, edges {bad.tolist()} have {W[bad][:, [1, 3]].tolist()}")
 
-    @staticmethod
-    def message(values, u_src, v_src, z_src, u_dst, v_dst, z_dst, w, sign):
+    def message(self, values, src, dst, w, sign):
         """Max-sum messages of L independent lines (edge x image).
 
         Parameters
         ----------
-        values : ndarray of shape (L, n_src)
-            Scores of the sending candidates, row-major on their grid.
-        u_src, v_src : ndarray of shape (L, cols_src), (L, rows_src)
-        z_src : ndarray of shape (L, n_src)
-        u_dst, v_dst, z_dst : the same for the receiving candidates
+        values : ndarray of shape (L, n)
+            Scores of the sending candidates, row-major on their grid
+            (finite or -inf).
+        src, dst : ndarray of shape (L,), intp
+            Rows of the (B * Kt) tables (``image * Kt + part``, or ``image``
+            when ``Kt = 1``) of each line's sending and receiving part.
         w : ndarray of shape (L, 6)
         sign : {+1, -1}
             As in :func:`structpose.inference.tree.matrix_message`.
 
         Returns
         -------
-        message : ndarray of shape (L, n_dst)
+        message : ndarray of shape (L, n)
         """
-        L, n = values.shape
-        rows, cols = v_src.shape[1], u_src.shape[1]
-        if not w[:, 4:].any():
-            z_src = np.zeros_like(z_src)            # depth plays no part: one group
-        # Unavailable candidates must not add depth groups.
-        finite = np.isfinite(values)
-        z_src = np.where(finite, z_src, z_src[np.arange(L), values.argmax(axis=1)][:, None])
-        order = np.argsort(z_src, axis=1, kind="stable")
-        zs = np.take_along_axis(z_src, order, axis=1)
-        new_group = np.concatenate([np.zeros((L, 1), np.intp),
-                                    (np.diff(zs, axis=1) != 0).astype(np.intp)], axis=1)
-        labels = np.empty((L, n), np.intp)
-        np.put_along_axis(labels, order, np.cumsum(new_group, axis=1), axis=1)
-        M = int(labels.max()) + 1
-        zeta = np.zeros((L, M), values.dtype)
-        np.put_along_axis(zeta, labels, z_src, axis=1)
+        dtype = values.dtype
+        B, Kt, n = self.depth.shape
         # DT convention: max_i f_i - a (t - x_i)^2 - b (t - x_i), t the receiving
-        # coordinate; here d = sign * (x_src - x_dst) = -sign * (t - x).
-        wl, wq = -sign * w[:, 0::2], w[:, 1::2]
-        rows_d, cols_d = v_dst.shape[1], u_dst.shape[1]
-        # Pass 1, along u, only on the (line, row, depth group) lines that hold
-        # a candidate: each candidate belongs to exactly one of them.
-        line, cell = np.nonzero(finite)
-        keys = (line * rows + cell // cols) * M + labels[line, cell]
-        active, inverse = np.unique(keys, return_inverse=True)
-        f1 = np.full((active.size, cols), -np.inf, values.dtype)
-        f1[inverse, cell % cols] = values[line, cell]
-        owner = active // (rows * M)
-        d1, _ = _transform(f1, u_src[owner], u_dst[owner], wq[owner, 0], wl[owner, 0])
-        # Pass 2, along v, on every (line, group, column): stored column-major
-        # so each line is contiguous.
-        volume = np.full((L, M, cols_d, rows), -np.inf, values.dtype)
-        volume[owner, active % M, :, (active // M) % rows] = d1
-        owner2 = np.repeat(np.arange(L), M * cols_d)
-        d2, _ = _transform(volume.reshape(-1, rows), v_src[owner2], v_dst[owner2],
-                           wq[owner2, 1], wl[owner2, 1])
-        out = d2.reshape(L, M, cols_d, rows_d).transpose(0, 1, 3, 2).reshape(L, M, -1)
-        dz = sign * (zeta[:, :, None] - z_dst[:, None, :])
-        return (out - w[:, 4, None, None] * dz - w[:, 5, None, None] * dz * dz).max(axis=1)
+        # coordinate; here d = sign * (x_src - x_dst) = -sign * (t - x), and the
+        # kernel's dz is zeta_src - z_dst (sign folded into the weight; exact).
+        coef = kernel_array(w * np.array([-sign, 1, -sign, 1, sign, 1]), dtype)
+        return grid_messages(kernel_array(values), kernel_array(src, np.intp),
+                             kernel_array(dst, np.intp),
+                             self.u.reshape(B * Kt, -1), self.v.reshape(B * Kt, -1),
+                             self.depth.reshape(B * Kt, n), self.label.reshape(B * Kt, n),
+                             self.zeta.reshape(B * Kt, -1), self.count.reshape(-1), coef)
 
 
 def choose_method(grid, W, shape):
@@ -178,8 +171,10 @@ def choose_method(grid, W, shape):
         return "matrix"
     n = shape[2]
     depths = grid.n_depths if W[:, 4:].any() else 1
-    # Measured on one core (benchmarks/bench_inference.py): a matrix message
-    # costs ~n^2 cheap operations, a grid message ~M n times a vectorised-loop
-    # constant near 120 (M depth groups); e.g. 17x17 windows favour the matrix
-    # path from M = 3, 64x64 maps the grid path up to M ~ 30.
-    return "grid" if 120 * depths < n else "matrix"
+    # Measured on one core of the 2-core benchmark machine (compiled kernels,
+    # float64, one message at a time for n = 64..4096, M = 1..8): a matrix
+    # message costs ~0.28 ns per candidate pair, a grid message ~(65 + 22 M)
+    # ns per cell with M depth groups. So 17x17 windows (n = 289) always
+    # favour the matrix path, 32x32 grids the grid path up to M ~ 10 and
+    # 64x64 maps up to M ~ 50.
+    return "grid" if 65 + 22 * depths < 0.28 * n else "matrix"

@@ -23,26 +23,24 @@ float64); with general real data the paths agree up to rounding.
 Messages
 --------
 ``method="matrix"`` uses the quadratic expansion
-``w (x_c - x_p)^2 = w x_c^2 - 2 w x_c x_p + w x_p^2``: one (n x 4) @ (4 x n)
-matrix product per edge and image plus row/column terms, never a
-``(B, n, n, 3)`` difference tensor. ``method="grid"`` uses separable
-generalized distance transforms in (u, v) with depth handled exactly (see
-:mod:`structpose.inference.grid`).
+``w (x_c - x_p)^2 = w x_c^2 - 2 w x_c x_p + w x_p^2``: a rank-4 score per
+candidate pair plus row/column terms, maximised on the fly by a compiled
+kernel, never a ``(B, n, n, 3)`` difference tensor or an (n x n) matrix.
+``method="grid"`` uses separable generalized distance transforms in (u, v)
+with depth handled exactly (see :mod:`structpose.inference.grid`).
 """
 
 import numpy as np
 
+from ._kernels import backtrack, kernel_array, matrix_messages
 from ._validation import check_configs, check_tree_inputs
 
 __all__ = ["tree_max_sum", "configuration_score"]
 
-# Work buffers of one chunk of images stay near _CHUNK_BYTES (_GRID_CHUNK_BYTES
-# on the grid path, whose vectorised distance-transform loops are cheaper per
-# element the longer their rows), so peak memory does not grow with the
-# batch; score matrices are formed _BLOCK_BYTES at a time.
+# Work buffers of one chunk of images stay near _CHUNK_BYTES, so peak memory
+# does not grow with the batch (the compiled message kernels themselves only
+# need O(n) scratch per call).
 _CHUNK_BYTES = 4 * 2 ** 20
-_GRID_CHUNK_BYTES = 128 * 2 ** 20
-_BLOCK_BYTES = 2 ** 20
 
 
 def pair_cost(child_pos, parent_pos, w):
@@ -58,7 +56,10 @@ def pair_cost(child_pos, parent_pos, w):
     cost : ndarray of shape (...)
     """
     d = child_pos - parent_pos
-    return d @ w[0::2] + (d * d) @ w[1::2]
+    # Per axis rather than (..., 3) @ (3,): NumPy's stacked matmul with a
+    # vector is several times slower on these shapes.
+    return (d[..., 0] * (w[0] + d[..., 0] * w[1]) + d[..., 1] * (w[2] + d[..., 1] * w[3])
+            + d[..., 2] * (w[4] + d[..., 2] * w[5]))
 
 
 def configuration_score(unary, positions, deformation, skeleton, configs):
@@ -99,16 +100,18 @@ def _score(unary, positions, W, skeleton, configs):
     return total.reshape((B,) + extra)
 
 
-def matrix_message(values, src_pos, dst_pos, w, sign):
+def matrix_message(values, positions, src, dst, w, sign):
     """Max-sum messages between candidate sets by the quadratic expansion.
 
     Parameters
     ----------
-    values : ndarray of shape (L, n_src)
+    values : ndarray of shape (L, n)
         Scores of the source candidates of L independent edges/images
         (``-inf`` allowed, at least one finite per line).
-    src_pos : ndarray of shape (L, n_src, 3)
-    dst_pos : ndarray of shape (L, n_dst, 3)
+    positions : ndarray of shape (P, n, 3)
+        Candidate positions of every (image, part), C-contiguous.
+    src, dst : ndarray of shape (L,), intp
+        Rows of ``positions`` of each line's sending and receiving part.
     w : ndarray of shape (L, 6) or (6,)
         Deformation weights of each line's edge.
     sign : {+1, -1}
@@ -117,32 +120,16 @@ def matrix_message(values, src_pos, dst_pos, w, sign):
 
     Returns
     -------
-    message : ndarray of shape (L, n_dst)
-        ``max_i values[i] - w . psi(d(i, j))``.
+    message : ndarray of shape (L, n)
+        ``max_i values[i] - w . psi(d(i, j))``, in the dtype of ``values``.
     """
-    L, n_src = values.shape
-    n_dst = dst_pos.shape[1]
-    w = np.broadcast_to(w, (L, 6))
-    wl, wq = (sign * w[:, 0::2])[:, None, :], w[:, None, 1::2]
-    # Centring on a rounded common origin keeps the expanded squares small
-    # (less cancellation, notably in float32) and integer data integer.
-    centre = np.round(dst_pos.mean(axis=1, keepdims=True))
-    xs, xd = src_pos - centre, dst_pos - centre
-    lhs = np.empty((L, n_src, 4), values.dtype)
-    lhs[..., :3] = xs * (2 * wq)
-    # BLAS may turn -inf into NaN; a huge finite floor is exact here because
-    # every message has at least one finite source.
-    floor = -np.finfo(values.dtype).max / 8
-    lhs[..., 3] = np.maximum(values, floor) - (xs * (wl + xs * wq)).sum(axis=-1)
-    rhs = np.empty((L, 4, n_dst), values.dtype)
-    rhs[:, :3] = xd.transpose(0, 2, 1)
-    rhs[:, 3] = 1
-    out = np.empty((L, n_dst), values.dtype)
-    # Only a cache-sized block of (n_src x n_dst) score matrices exists at a time.
-    step = max(1, _BLOCK_BYTES // (n_src * n_dst * values.dtype.itemsize))
-    for s in range(0, L, step):
-        np.max(lhs[s:s + step] @ rhs[s:s + step], axis=1, out=out[s:s + step])
-    return out + (xd * (wl - xd * wq)).sum(axis=-1)
+    dtype = values.dtype
+    # The kernel takes d = src - dst: the sign goes into the linear weights
+    # (exact, a factor of +-1).
+    coef = kernel_array(np.broadcast_to(w * np.array([sign, 1, sign, 1, sign, 1]),
+                                        (values.shape[0], 6)), dtype)
+    return matrix_messages(kernel_array(values), kernel_array(positions, dtype),
+                           kernel_array(src, np.intp), kernel_array(dst, np.intp), coef)
 
 
 class TreeProblem:
@@ -173,25 +160,23 @@ class TreeProblem:
         child_depth = depth[skeleton.edges[:, 0]]
         self.levels = [np.flatnonzero(child_depth == d) for d in range(depth.max(), 0, -1)]
         if chunk_size is None:
-            # Per image and level, the grid path holds about a dozen (depth
-            # group x n) arrays per edge inside the distance transforms, the
-            # matrix path a few (n x 4) factors per edge.
+            # Per image and level: the gathered values, positions and messages
+            # of each edge, about a dozen length-n arrays.
             widest = max((len(e) for e in self.levels), default=1)
-            if method == "grid":
-                per_image, budget = 12 * widest * grid.n_depths * n, _GRID_CHUNK_BYTES
-            else:
-                per_image, budget = 12 * widest * n, _CHUNK_BYTES
-            chunk_size = max(1, budget // (per_image * unary.dtype.itemsize))
+            chunk_size = max(1, _CHUNK_BYTES // (12 * widest * n * unary.dtype.itemsize))
         self.chunk_size = int(chunk_size)
         self.edge_of = np.full(K, -1, np.intp)
         self.edge_of[skeleton.edges[:, 0]] = np.arange(K - 1)
+        # The kernels read positions as one (image, part) table, stored once
+        # when every part has the same candidates (dense maps: a broadcast view).
+        shared = K > 1 and positions.strides[1] == 0
+        self._positions = kernel_array(positions[:, :1] if shared else positions)
+        self._order = kernel_array(skeleton.order, np.intp)
+        self._parents = kernel_array(skeleton.parents, np.intp)
 
     def subproblem(self, rows, unary=None):
         """The same model on the images ``rows`` (an index array), optionally new unaries."""
-        grid = None
-        if self.grid is not None:
-            g = self.grid
-            grid = type(g)(g.shape, g.u[rows], g.v[rows], g.n_depths)
+        grid = None if self.grid is None else self.grid.take(rows)
         return TreeProblem(self.unary[rows] if unary is None else unary, self.positions[rows],
                            self.W, self.skeleton, method=self.method, grid=grid,
                            chunk_size=self.chunk_size)
@@ -200,22 +185,31 @@ class TreeProblem:
         B = self.unary.shape[0]
         return [slice(s, s + self.chunk_size) for s in range(0, B, self.chunk_size)]
 
+    def _rows(self, sl, parts, width):
+        """Rows (C * E,) of ``parts`` (E,) of the images sl in a (B * width) table, image-major.
+
+        ``width`` is K, or 1 for a table shared by all parts.
+        """
+        images = np.arange(self.unary.shape[0])[sl]
+        return (images[:, None] * width + (parts if width > 1 else 0 * parts)).reshape(-1)
+
     def _message(self, values, sl, src, dst, edges, sign):
-        """Messages (C, E, n) from parts ``src`` to parts ``dst`` (both (E,)) of images sl."""
-        C, E, n = values.shape
-        w = np.broadcast_to(self.W[edges], (C, E, 6)).reshape(C * E, 6)
-        pos = self.positions[sl]
+        """Messages (C, E, n) from parts ``src`` to parts ``dst`` (both (E,)) of images sl.
+
+        ``values`` has shape (C * E, n), image-major.
+        """
+        n = values.shape[1]
+        C = values.shape[0] // len(edges)
+        w = np.broadcast_to(self.W[edges], (C, len(edges), 6)).reshape(-1, 6)
         if self.method == "grid":
-            g = self.grid
-            out = g.message(values.reshape(C * E, n),
-                            g.u[sl][:, src].reshape(C * E, -1), g.v[sl][:, src].reshape(C * E, -1),
-                            pos[:, src][..., 2].reshape(C * E, n),
-                            g.u[sl][:, dst].reshape(C * E, -1), g.v[sl][:, dst].reshape(C * E, -1),
-                            pos[:, dst][..., 2].reshape(C * E, n), w, sign)
+            width = self.grid.u.shape[1]
+            out = self.grid.message(values, self._rows(sl, src, width),
+                                    self._rows(sl, dst, width), w, sign)
         else:
-            out = matrix_message(values.reshape(C * E, n), pos[:, src].reshape(C * E, n, 3),
-                                 pos[:, dst].reshape(C * E, n, 3), w, sign)
-        return out.reshape(C, E, n)
+            width = self._positions.shape[1]
+            out = matrix_message(values, self._positions.reshape(-1, n, 3),
+                                 self._rows(sl, src, width), self._rows(sl, dst, width), w, sign)
+        return out.reshape(C, len(edges), n)
 
     def upward(self):
         """Leaves-to-root pass.
@@ -233,10 +227,11 @@ class TreeProblem:
         belief = self.unary.copy()
         messages = np.empty((B, K - 1, n), self.unary.dtype)
         child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
+        flat = belief.reshape(B * K, n)
         for sl in self._chunks():
             for edges in self.levels:
-                m = self._message(belief[sl][:, child[edges]], sl, child[edges], parent[edges],
-                                  edges, +1)
+                values = flat[self._rows(sl, child[edges], K)]
+                m = self._message(values, sl, child[edges], parent[edges], edges, +1)
                 messages[sl, edges] = m
                 for j, p in enumerate(parent[edges]):    # siblings share a parent
                     belief[sl, p] += m[:, j]
@@ -250,7 +245,8 @@ class TreeProblem:
             for edges in self.levels[::-1]:
                 c, p = child[edges], parent[edges]
                 rest = belief[sl][:, p] - messages[sl][:, edges] + down[sl][:, p]
-                down[sl, c] = self._message(rest, sl, p, c, edges, -1)
+                down[sl, c] = self._message(rest.reshape(-1, rest.shape[-1]), sl, p, c, edges,
+                                            -1)
         return belief + down
 
     def conditional(self, belief, part, parent_choice, rows=slice(None)):
@@ -276,14 +272,9 @@ class TreeProblem:
 
     def backtrack(self, belief):
         """Lexicographically smallest optimal configuration (see the tie rule)."""
-        B, K, _ = belief.shape
-        configs = np.empty((B, K), np.intp)
-        root = self.skeleton.root
-        configs[:, root] = belief[:, root].argmax(axis=1)
-        for k in self.skeleton.order[1:]:
-            cond = self.conditional(belief, k, configs[:, self.skeleton.parents[k]])
-            configs[:, k] = cond.argmax(axis=1)
-        return configs
+        # Compiled: the same first-argmax of conditional() per part and image.
+        return backtrack(kernel_array(belief), self._positions, kernel_array(self.W),
+                         self._order, self._parents, self.edge_of)
 
     def score(self, configs, rows=slice(None)):
         """Exact scores of configs (R, ..., K) for the images ``rows`` (a slice)."""
@@ -343,8 +334,7 @@ def tree_max_sum(unary, positions, deformation, skeleton, *, method="auto",
         configuration with ``y_k = i``.
     chunk_size : int, default=None
         Images processed together; by default chosen so work buffers stay
-        around 4 MB on the matrix path (score matrices are formed 1 MB at a
-        time) and 128 MB on the grid path.
+        around 4 MB.
     grid_shape : (int, int), default=None
         ``(rows, cols)`` of the candidate grid (row-major candidate order) for
         the grid path; inferred when None.
