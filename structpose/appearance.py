@@ -188,7 +188,11 @@ class PartAppearance(TransformerMixin, BaseEstimator):
     (both ``proposals.box_size`` squares) with IoU > ``iou_threshold``. Each
     epoch draws ``n_pairs`` pairs, half positive and half negative; a positive
     is paired with the template of its ground-truth patch's cluster, a
-    negative with a random template of its part.
+    negative with a random template of its part. A ``hard_negative_fraction``
+    of the negatives are drawn from the candidates whose box still overlaps
+    the ground-truth box (0 < IoU <= ``iou_threshold``): most candidates of a
+    window are far from the joint and easy, while ranking the candidates
+    next to it is what localises the part.
 
     Candidate patches are normalised around the depth of their part's
     heat-map peak (``proposals.peaks[..., 2]``), so all ``window**2``
@@ -212,6 +216,8 @@ class PartAppearance(TransformerMixin, BaseEstimator):
     n_pairs : int, default=16000
         Pairs drawn per epoch.
     iou_threshold : float, default=0.5
+    hard_negative_fraction : float, default=0.5
+        Share of the negatives drawn from the overlapping candidates (see above).
     width : int, default=16
         Channel width of the :class:`MatchNet` tower.
     device : str or torch.device, default="auto"
@@ -236,7 +242,8 @@ class PartAppearance(TransformerMixin, BaseEstimator):
     """
 
     def __init__(self, n_templates=10, patch_size=32, *, n_epochs=8, lr=0.1, momentum=0.9,
-                 weight_decay=5e-4, batch_size=128, n_pairs=16000, iou_threshold=0.5, width=16,
+                 weight_decay=5e-4, batch_size=128, n_pairs=16000, iou_threshold=0.5,
+                 hard_negative_fraction=0.5, width=16,
                  device="auto", random_state=None, verbose=0):
         self.n_templates = n_templates
         self.patch_size = patch_size
@@ -247,6 +254,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         self.batch_size = batch_size
         self.n_pairs = n_pairs
         self.iou_threshold = iou_threshold
+        self.hard_negative_fraction = hard_negative_fraction
         self.width = width
         self.device = device
         self.random_state = random_state
@@ -260,6 +268,9 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             check_positive(getattr(self, name), name, allow_zero=True)
         if not 0 <= self.iou_threshold < 1:
             raise ValueError(f"iou_threshold must be in [0, 1), got {self.iou_threshold!r}")
+        if not 0 <= self.hard_negative_fraction <= 1:
+            raise ValueError("hard_negative_fraction must be in [0, 1], got "
+                             f"{self.hard_negative_fraction!r}")
         if self.patch_size < 32 or self.patch_size % 2:
             raise ValueError(f"patch_size must be even and >= 32, got {self.patch_size}")
 
@@ -275,12 +286,14 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         raw = extract_patches(depth, image_index, np.rint(centers) - half, self.patch_size)
         return normalize_patches(raw, reference)
 
-    def _draw_pairs(self, generator, positive, negative, labels, shape):
+    def _draw_pairs(self, generator, positive, negative, hard, labels, shape):
         """One epoch of balanced pairs: flat candidate indices -> (sample, part, candidate,
         template, target), half positive (paired with their ground truth's cluster)."""
         half = self.n_pairs // 2
-        flat = np.concatenate([pool[torch.randint(len(pool), (half,), generator=generator).numpy()]
-                               for pool in (positive, negative)])
+        n_hard = int(round(self.hard_negative_fraction * half)) if hard.size else 0
+        draws = [(positive, half), (hard, n_hard), (negative, half - n_hard)]
+        flat = np.concatenate([pool[torch.randint(len(pool), (size,), generator=generator).numpy()]
+                               for pool, size in draws if size])
         target = np.repeat([1, 0], half)
         sample, part, cand = np.unravel_index(flat, shape)
         random_template = torch.randint(self.n_templates, (len(flat),), generator=generator)
@@ -320,6 +333,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         iou = box_iou(proposals.positions[..., :2], gt[:, :, None, :], proposals.box_size)
         positive = np.flatnonzero(iou > self.iou_threshold)
         negative = np.flatnonzero(iou <= self.iou_threshold)
+        hard = np.flatnonzero((iou > 0) & (iou <= self.iou_threshold))
         if positive.size == 0 or negative.size == 0:
             raise ValueError("the proposals contain no positive (or no negative) candidate for "
                              f"IoU > {self.iou_threshold}; check that y matches the proposals")
@@ -346,7 +360,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             for _ in progress(range(self.n_epochs), verbose=self.verbose, desc="PartAppearance"):
                 network.train()
                 sample, part, cand, template, target = self._draw_pairs(
-                    generator, positive, negative, labels, (n, k, n_candidates))
+                    generator, positive, negative, hard, labels, (n, k, n_candidates))
                 patches = self._patches(depth, sample, proposals.positions[sample, part, cand, :2],
                                         proposals.peaks[sample, part, 2])
                 order = torch.randperm(len(target), generator=generator).numpy()

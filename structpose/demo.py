@@ -44,17 +44,20 @@ class DemoConfig:
     n_structured: int
     proposer_epochs: int
     appearance_epochs: int
+    appearance_pairs: int
     n_templates: int
     max_cccp_iter: int
     max_iter: int
 
 
 DEFAULT = DemoConfig(n_train=1000, n_test=200, n_structured=300, proposer_epochs=20,
-                     appearance_epochs=4, n_templates=10, max_cccp_iter=3, max_iter=10)
+                     appearance_epochs=4, appearance_pairs=16000, n_templates=10,
+                     max_cccp_iter=3, max_iter=10)
 """The full demo (about 10 minutes on 2 CPU cores)."""
 
-QUICK = DemoConfig(n_train=100, n_test=30, n_structured=100, proposer_epochs=3,
-                   appearance_epochs=1, n_templates=4, max_cccp_iter=2, max_iter=5)
+QUICK = DemoConfig(n_train=80, n_test=20, n_structured=60, proposer_epochs=2,
+                   appearance_epochs=1, appearance_pairs=1000, n_templates=4, max_cccp_iter=2,
+                   max_iter=5)
 """``structpose demo --quick``: the same code path on small data (under a minute)."""
 
 
@@ -170,7 +173,8 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
 
     say("[2/4] training the two-tower appearance network")
     appearance = PartAppearance(n_templates=config.n_templates,
-                                n_epochs=config.appearance_epochs, random_state=random_state,
+                                n_epochs=config.appearance_epochs,
+                                n_pairs=config.appearance_pairs, random_state=random_state,
                                 verbose=verbose)
     _, t_fit_app = _timed(appearance.fit, proposals, y)
     train_features = appearance.transform(proposals[:config.n_structured])
@@ -179,8 +183,10 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     say("[3/4] training the structured SVMs (latent CCCP; iterations capped, so "
         "convergence warnings are silenced)")
     # Block-coordinate Frank-Wolfe passes fit the 10-minute budget; 1-slack
-    # with 100 iterations was slower and, unconverged, worse on this data.
-    common = dict(learner="frank_wolfe", C=0.1, max_cccp_iter=config.max_cccp_iter,
+    # with 100 iterations was slower and, unconverged, worse on this data
+    # (validation set: average PDJ 25.8 against 43-46). C was chosen on a
+    # validation set of hard images, not on the test set.
+    common = dict(learner="frank_wolfe", C=1.0, max_cccp_iter=config.max_cccp_iter,
                   max_iter=config.max_iter, n_jobs=n_jobs,
                   random_state=random_state,
                   verbose=max(verbose - 1, 0))

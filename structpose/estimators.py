@@ -35,7 +35,7 @@ from .learners.base import BaseSSVM
 from .learners.latent import LatentSSVM
 from .metrics import PAPER_THRESHOLDS, average_pdj_score
 from .models import PictorialStructure
-from .proposals import PartProposer, check_proposals, read_depth
+from .proposals import PartProposer, _parabola_vertex, check_proposals, read_depth
 from .skeleton import K2HGD, Skeleton
 from .utils.validation import (check_consistent_samples, check_depth_images, check_joints,
                                check_positive)
@@ -64,6 +64,35 @@ def _to_model_frame(uvz, person_depth, camera):
     out[..., 1] = (uvz[..., 1] - camera.cy) * z_ref / camera.fy
     out[..., 2] = uvz[..., 2]
     return out / MODEL_UNIT
+
+
+def _grid_refinement(max_marginals, configs, window):
+    """Sub-candidate offsets of the chosen candidates on their window grid.
+
+    The vertex of the parabola through the max-marginal of the chosen
+    candidate and its two neighbours along each grid axis (the structured
+    counterpart of the FCN's sub-pixel heat-map peak).
+
+    Parameters
+    ----------
+    max_marginals : ndarray of shape (N, K, window**2)
+    configs : int ndarray of shape (N, K)
+    window : int
+
+    Returns
+    -------
+    offsets : ndarray of shape (N, K, 2)
+        ``(du, dv)`` in grid steps, each in [-0.5, 0.5].
+    """
+    grid = max_marginals.reshape(max_marginals.shape[:2] + (window, window))
+    i, j = np.divmod(configs, window)
+    n, k = np.indices(configs.shape)
+    last = window - 1
+    du = _parabola_vertex(grid[n, k, i, np.maximum(j - 1, 0)], grid[n, k, i, j],
+                          grid[n, k, i, np.minimum(j + 1, last)], (j > 0) & (j < last))
+    dv = _parabola_vertex(grid[n, k, np.maximum(i - 1, 0), j], grid[n, k, i, j],
+                          grid[n, k, np.minimum(i + 1, last), j], (i > 0) & (i < last))
+    return np.stack([du, dv], axis=-1)
 
 
 class PictorialStructureSVM(BaseEstimator):
@@ -105,6 +134,11 @@ class PictorialStructureSVM(BaseEstimator):
         Threshold of ``"binarised_mse"``.
     loss_scale : float, default=0.1
         ``s`` of the geometric losses, metres.
+    loss_dims : {2, 3}, default=2
+        The geometric losses measure the image plane (2, what PDJ scores; the
+        released datasets label 2-D joints) or add depth (3). Candidates carry
+        the depth of the surface they hit, so a 3-D loss also charges a
+        correct pixel whose surface depth differs from the joint's.
     latent_radius : float, default=0.05
         Radius around each true joint (metres, model frame, depth-offset
         corrected) within which a candidate may stand for it.
@@ -114,8 +148,21 @@ class PictorialStructureSVM(BaseEstimator):
     unary_features : sequence of str, default=None
         Names of the proposal features to use (``None``: all; ``["heat"]`` uses
         the FCN score alone). Proposals without features provide ``"heat"``.
-    min_deformation : float or None, default=0.01
-        Lower bound on the quadratic deformation weights (convex deformation).
+    min_deformation : float or None, default=0.001
+        Lower bound on the quadratic deformation weights (convex deformation),
+        per squared decimetre. Measured on a validation set of hard synthetic
+        images, 0.01 was stronger than the pose variety supports (most edges
+        sat at the bound; PDJ 21.1 / 42.3 / 51.2 / 58.2 against 24.6 / 44.6 /
+        54.6 / 60.6 with 0.001).
+    min_heat_weight : float or None, default=0.1
+        Lower bound on each part's weight of the ``"heat"`` feature; the other
+        unary features (match probabilities) get weights >= 0. Unary features
+        are evidence for the part, so their weights should not be negative;
+        without a positive floor on the FCN score, the hinge loss drives the
+        heat weight of the parts the FCN often misses (wrists, hands) to about
+        0 and even below, and the part then takes an arbitrary candidate
+        (measured: one of 19 parts at -0.018 after 10 Frank-Wolfe passes). None:
+        unbounded unary weights.
     max_cccp_iter : int, default=5
     max_iter : int, default=None
         Iterations of the inner learner per CCCP round; ``None`` keeps the
@@ -125,6 +172,11 @@ class PictorialStructureSVM(BaseEstimator):
         Tolerance of the inner learner.
     inference : {"auto", "matrix", "grid"}, default="auto"
         DP message method (see :func:`~structpose.inference.tree_max_sum`).
+    refine : bool, default=True
+        Refine each predicted joint between the candidate grid points: the
+        vertex of the parabola through the chosen candidate's max-marginal
+        and its grid neighbours' (as the FCN refines its heat-map peak; the
+        candidates are ``spacing`` pixels apart, about the PDJ@0.05 radius).
     camera : DepthCamera, default=None
         Intrinsics of the images; ``None``: :data:`~structpose.camera.KINECT_V2_HALF`.
     n_jobs : int, default=None
@@ -152,10 +204,12 @@ class PictorialStructureSVM(BaseEstimator):
     """
 
     def __init__(self, skeleton=K2HGD, *, learner="one_slack", C=1.0, qp_solver="osqp",
-                 loss="distance", tau=0.2, loss_scale=0.1, latent_radius=0.05, pairwise=True,
-                 unary_features=None, min_deformation=0.01, max_cccp_iter=5, max_iter=None,
-                 tol=1e-3, inference="auto", camera=None, n_jobs=None, random_state=None,
-                 verbose=0):
+                 loss="distance", tau=0.2, loss_scale=0.1, loss_dims=2, latent_radius=0.05,
+                 pairwise=True,
+                 unary_features=None, min_deformation=0.001, min_heat_weight=0.1,
+                 max_cccp_iter=5, max_iter=None,
+                 tol=1e-3, inference="auto", refine=True, camera=None, n_jobs=None,
+                 random_state=None, verbose=0):
         self.skeleton = skeleton
         self.learner = learner
         self.C = C
@@ -163,14 +217,17 @@ class PictorialStructureSVM(BaseEstimator):
         self.loss = loss
         self.tau = tau
         self.loss_scale = loss_scale
+        self.loss_dims = loss_dims
         self.latent_radius = latent_radius
         self.pairwise = pairwise
         self.unary_features = unary_features
         self.min_deformation = min_deformation
+        self.min_heat_weight = min_heat_weight
         self.max_cccp_iter = max_cccp_iter
         self.max_iter = max_iter
         self.tol = tol
         self.inference = inference
+        self.refine = refine
         self.camera = camera
         self.n_jobs = n_jobs
         self.random_state = random_state
@@ -209,6 +266,14 @@ class PictorialStructureSVM(BaseEstimator):
                                     self._camera(proposals))
         return (positions - self.anchors_[:, None, :], features), names
 
+    def _min_unary(self):
+        """Per-feature lower bounds of the unary weights (see ``min_heat_weight``)."""
+        if self.min_heat_weight is None:
+            return None
+        check_positive(self.min_heat_weight, "min_heat_weight", allow_zero=True)
+        return np.array([self.min_heat_weight if name == "heat" else 0.0
+                         for name in self.feature_names_])
+
     def _make_learner(self, model):
         if isinstance(self.learner, BaseSSVM):
             return clone(self.learner).set_params(model=model)
@@ -230,8 +295,9 @@ class PictorialStructureSVM(BaseEstimator):
         check_positive(self.loss_scale, "loss_scale")
         check_positive(self.latent_radius, "latent_radius", allow_zero=True)
         check_positive(self.max_cccp_iter, "max_cccp_iter", integer=True)
-        if not isinstance(self.pairwise, (bool, np.bool_)):
-            raise TypeError(f"pairwise must be a bool, got {self.pairwise!r}")
+        for name in ("pairwise", "refine"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
 
     # -- estimator API --------------------------------------------------------------
     def fit(self, proposals, joints):
@@ -271,7 +337,9 @@ class PictorialStructureSVM(BaseEstimator):
 
         model = PictorialStructure(
             self.skeleton, loss=self.loss, tau=self.tau, scale=self.loss_scale / MODEL_UNIT,
+            loss_dims=self.loss_dims,
             min_deformation=self.min_deformation if self.pairwise else None,
+            min_unary=self._min_unary(),
             latent_radius=self.latent_radius / MODEL_UNIT, pairwise=self.pairwise,
             method=self.inference)
         self.learner_ = LatentSSVM(self._make_learner(model), max_cccp_iter=self.max_cccp_iter,
@@ -282,15 +350,20 @@ class PictorialStructureSVM(BaseEstimator):
                                                self.model_.split_weights(self.coef_))
         return self
 
-    def predict_configurations(self, proposals):
-        """Best candidate index of every part, int ndarray of shape (n_samples, n_parts)."""
+    def _inference_inputs(self, proposals):
+        """Validated model inputs of fitted-compatible proposals."""
         check_is_fitted(self, "coef_")
         proposals = check_proposals(proposals)
         X, names = self._model_inputs(proposals)
         if names != self.feature_names_:
             raise ValueError(f"proposals carry features {names}, the model was fitted on "
                              f"{self.feature_names_}")
-        return self.model_.batch_inference(self.model_.check_X(X), self.coef_)
+        return proposals, self.model_.check_X(X)
+
+    def predict_configurations(self, proposals):
+        """Best candidate index of every part, int ndarray of shape (n_samples, n_parts)."""
+        _, X = self._inference_inputs(proposals)
+        return self.model_.batch_inference(X, self.coef_)
 
     def predict(self, proposals):
         """Joint positions.
@@ -302,11 +375,19 @@ class PictorialStructureSVM(BaseEstimator):
         Returns
         -------
         joints : ndarray of shape (n_samples, n_parts, 3)
-            ``(u, v, depth)``: the chosen candidates' pixels, and their surface
-            depth plus ``depth_offset_`` (metres).
+            ``(u, v, depth)``: the chosen candidates' pixels (moved between
+            grid points when ``refine``), and their surface depth plus
+            ``depth_offset_`` (metres).
         """
-        configs = self.predict_configurations(proposals)
+        proposals, X = self._inference_inputs(proposals)
+        if self.refine:
+            configs, max_marginals = self.model_.batch_max_marginals(X, self.coef_)
+        else:
+            configs = self.model_.batch_inference(X, self.coef_)
         chosen = np.take_along_axis(proposals.positions, configs[..., None, None], axis=2)[:, :, 0]
+        if self.refine:
+            chosen[..., :2] += proposals.spacing * _grid_refinement(max_marginals, configs,
+                                                                    proposals.window)
         chosen[..., 2] += self.depth_offset_
         return chosen
 

@@ -890,11 +890,12 @@ def _parabola_vertex(left, centre, right, interior):
     """Offset in [-0.5, 0.5] of the vertex of the parabola through three samples.
 
     0 where the maximum lies on the border (``interior`` False) or the samples
-    are not concave.
+    are not concave (or not finite: ``-inf`` marks an unavailable neighbour).
     """
-    curvature = left - 2 * centre + right
     with np.errstate(divide="ignore", invalid="ignore"):
-        delta = np.where(interior & (curvature < 0), 0.5 * (left - right) / curvature, 0.0)
+        curvature = left - 2 * centre + right
+        concave = interior & np.isfinite(curvature) & (curvature < 0)
+        delta = np.where(concave, 0.5 * (left - right) / curvature, 0.0)
     return np.clip(delta, -0.5, 0.5)
 
 

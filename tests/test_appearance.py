@@ -204,6 +204,8 @@ def test_bad_input(fitted, data):
         small_appearance().fit(hand_made_proposals(X, y, spacing=3), y)
     with pytest.raises(ValueError, match="patch_size"):
         small_appearance(patch_size=31).fit(p, y)
+    with pytest.raises(ValueError, match="hard_negative_fraction"):
+        small_appearance(hard_negative_fraction=1.5).fit(p, y)
     far = y.copy()
     far[..., 0] += 500
     with pytest.raises(ValueError, match="no positive"):

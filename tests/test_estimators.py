@@ -1,5 +1,6 @@
 """PictorialStructureSVM on proposals built directly from rendered ground truth (no network)."""
 
+import copy
 import pickle
 
 import numpy as np
@@ -9,7 +10,7 @@ from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import GridSearchCV
 
 from structpose.datasets import make_depth_poses
-from structpose.estimators import MODEL_UNIT, PictorialStructureSVM
+from structpose.estimators import MODEL_UNIT, PictorialStructureSVM, _grid_refinement
 from structpose.metrics import average_pdj_score, make_pdj_scorer, pdj_score
 from structpose.models import PictorialStructure
 from structpose.proposals import Proposals, read_depth
@@ -93,6 +94,7 @@ def test_learned_attributes(data, fitted):
     assert fitted.feature_names_ == ["heat"]
     assert fitted.unary_coef_.shape == (K, 1) and fitted.deformation_.shape == (K - 1, 6)
     assert (fitted.deformation_[:, 1::2] >= fitted.min_deformation).all()
+    assert (fitted.unary_coef_[:, 0] >= fitted.min_heat_weight).all()
     # joint centres lie behind the visible surface by roughly a body radius
     assert ((fitted.depth_offset_ > 0) & (fitted.depth_offset_ < 0.2)).all()
     np.testing.assert_allclose(fitted.anchors_[K2HGD.root], 0.0)
@@ -102,11 +104,39 @@ def test_learned_attributes(data, fitted):
 
 def test_predict_returns_candidates_with_corrected_depth(data, fitted):
     (_, _), (P_test, _) = data
-    joints = fitted.predict(P_test)
+    joints = copy.copy(fitted).set_params(refine=False).predict(P_test)
     configs = fitted.predict_configurations(P_test)
     chosen = np.take_along_axis(P_test.positions, configs[..., None, None], axis=2)[:, :, 0]
     np.testing.assert_array_equal(joints[..., :2], chosen[..., :2])
     np.testing.assert_allclose(joints[..., 2], chosen[..., 2] + fitted.depth_offset_)
+
+
+def test_refined_joints_stay_within_half_a_grid_step(data, fitted):
+    (_, _), (P_test, _) = data
+    refined = fitted.predict(P_test)
+    configs = fitted.predict_configurations(P_test)
+    chosen = np.take_along_axis(P_test.positions, configs[..., None, None], axis=2)[:, :, 0]
+    shift = refined[..., :2] - chosen[..., :2]
+    assert np.abs(shift).max() <= SPACING / 2
+    assert (np.abs(shift) > 0).mean() > 0.5           # most joints move off the grid
+    np.testing.assert_array_equal(refined[..., 2], chosen[..., 2] + fitted.depth_offset_)
+
+
+def test_grid_refinement_finds_the_vertex_of_a_quadratic_surface():
+    window = 5
+    v, u = np.divmod(np.arange(window ** 2), window)
+    vertex = np.array([[2.3, 1.8], [1.2, 3.0], [4.0, 2.0]])       # (u, v) in grid steps
+    surface = -((u - vertex[:, :1]) ** 2) - 3 * (v - vertex[:, 1:]) ** 2
+    configs = np.argmax(surface, axis=1)
+    offsets = _grid_refinement(surface[None], configs[None], window)[0]
+    expected = vertex - np.stack(np.divmod(configs, window)[::-1], axis=-1)
+    # interior cells recover the vertex exactly; border cells (u = 4) stay put
+    np.testing.assert_allclose(offsets[:2], expected[:2])
+    np.testing.assert_allclose(offsets[2], [0.0, 0.0])
+    # an unavailable neighbour (-inf) leaves that axis unrefined
+    surface[0, configs[0] + 1] = -np.inf
+    offsets = _grid_refinement(surface[None], configs[None], window)[0]
+    np.testing.assert_allclose(offsets[0], [0.0, expected[0, 1]])
 
 
 def test_model_frame_is_metric(data, fitted):

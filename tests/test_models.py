@@ -81,10 +81,11 @@ def test_joint_feature_layout_and_score_match_the_dp_convention():
                                                             Y))
 
 
+@pytest.mark.parametrize("loss_dims", [2, 3])
 @pytest.mark.parametrize("loss", ["hamming", "distance", "binarised_mse"])
-def test_inference_and_loss_augmented_inference_match_exhaustive_search(loss):
+def test_inference_and_loss_augmented_inference_match_exhaustive_search(loss, loss_dims):
     X, Y = _tiny_problem(2)
-    model = PictorialStructure(TINY, loss=loss, scale=1.5, tau=0.3,
+    model = PictorialStructure(TINY, loss=loss, scale=1.5, tau=0.3, loss_dims=loss_dims,
                                min_deformation=None).initialize(X, Y)
     w = np.random.RandomState(3).randn(model.size_joint_feature)
     configs = _all_configs(3, TINY.n_joints)
@@ -110,6 +111,36 @@ def test_lower_bounds_cover_exactly_the_quadratic_deformation_weights():
     assert np.all(np.isneginf(deformation_lb[:, 0::2]))
     assert np.all(np.isneginf(lb[:TINY.n_joints * 2]))
     assert PictorialStructure(TINY, min_deformation=None).initialize(X, Y).lower_bounds is None
+
+
+def test_min_unary_bounds_every_parts_unary_weights_per_feature():
+    X, Y = _tiny_problem(0)
+    model = PictorialStructure(TINY, min_deformation=0.05, min_unary=[0.1, 0.0]).initialize(X, Y)
+    unary_lb, deformation_lb = model.split_weights(model.lower_bounds)
+    np.testing.assert_array_equal(unary_lb, np.tile([0.1, 0.0], (TINY.n_joints, 1)))
+    np.testing.assert_array_equal(deformation_lb[:, 1::2], 0.05)
+    only = PictorialStructure(TINY, min_deformation=None, min_unary=0.0).initialize(X, Y)
+    unary_lb, deformation_lb = only.split_weights(only.lower_bounds)
+    np.testing.assert_array_equal(unary_lb, 0.0)
+    assert np.all(np.isneginf(deformation_lb))
+    with pytest.raises(ValueError, match="min_unary must be a number or have shape"):
+        PictorialStructure(TINY, min_unary=[0.1, 0.0, 0.0]).initialize(X, Y).lower_bounds
+
+
+def test_image_plane_loss_ignores_depth():
+    X, Y = _tiny_problem(1)
+    (positions, features) = X
+    moved = positions.copy()
+    moved[..., 2] += np.random.RandomState(4).randn(*moved.shape[:-1])
+    Y_hat = (Y + 1) % 3
+    for loss in ("distance", "binarised_mse"):
+        flat = PictorialStructure(TINY, loss=loss, scale=1.5, loss_dims=2).initialize(X, Y)
+        full = PictorialStructure(TINY, loss=loss, scale=1.5, loss_dims=3).initialize(X, Y)
+        np.testing.assert_array_equal(flat.batch_loss(X, Y, Y_hat),
+                                      flat.batch_loss((moved, features), Y, Y_hat))
+        if loss == "distance":                   # (the binarised loss saturates here)
+            assert not np.array_equal(full.batch_loss(X, Y, Y_hat),
+                                      full.batch_loss((moved, features), Y, Y_hat))
 
 
 def test_latent_imputation_is_the_best_consistent_configuration():

@@ -7,16 +7,16 @@ import numpy as np
 from sklearn.exceptions import ConvergenceWarning
 
 from .kbest import BestFirstSearch
-from .losses import (DECOMPOSABLE_LOSSES, LOSSES, _squared_errors, binarised_mean,
-                     configuration_loss, part_losses)
+from .losses import (DECOMPOSABLE_LOSSES, LOSSES, _check_positions, _squared_errors,
+                     binarised_mean, configuration_loss, part_losses)
 from .tree import make_problem
 
 __all__ = ["loss_augmented_max_sum"]
 
 
 def loss_augmented_max_sum(unary, positions, deformation, skeleton, y_true, *, loss="hamming",
-                           scale=None, tau=0.2, method="auto", max_k=1000, chunk_size=None,
-                           grid_shape=None, return_exact=False):
+                           scale=None, tau=0.2, loss_positions=None, method="auto", max_k=1000,
+                           chunk_size=None, grid_shape=None, return_exact=False):
     """Most violating configuration: ``argmax_y score(y) + loss(y_true, y)``.
 
     Parameters
@@ -31,6 +31,10 @@ def loss_augmented_max_sum(unary, positions, deformation, skeleton, y_true, *, l
         Length scale of the ``"distance"`` and ``"binarised_mse"`` losses.
     tau : float, default=0.2
         Threshold of ``"binarised_mse"``.
+    loss_positions : array-like of shape (B, K, n, d), default=None
+        Coordinates the geometric losses measure, when they differ from the
+        deformation's ``positions`` (e.g. ``positions[..., :2]``: an
+        image-plane loss with a 3-D deformation). None: ``positions``.
     max_k : int, default=1000
         Most configurations the ``"binarised_mse"`` search pops per image.
     return_exact : bool, default=False
@@ -74,7 +78,13 @@ def loss_augmented_max_sum(unary, positions, deformation, skeleton, y_true, *, l
     problem = make_problem(unary, positions, deformation, skeleton, method=method,
                            chunk_size=chunk_size, grid_shape=grid_shape)
     B, K, n = problem.unary.shape
-    positions = problem.positions
+    if loss_positions is None:
+        positions = problem.positions
+    else:
+        positions = _check_positions(loss_positions, "loss_positions")
+        if positions.shape[:3] != (B, K, n):
+            raise ValueError(f"loss_positions must have shape ({B}, {K}, {n}, d) to match "
+                             f"unary, got {positions.shape}")
 
     def augmented(configs):
         return problem.score(configs) + configuration_loss(

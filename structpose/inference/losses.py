@@ -10,13 +10,13 @@ DECOMPOSABLE_LOSSES = ("hamming", "distance")
 LOSSES = DECOMPOSABLE_LOSSES + ("binarised_mse",)
 
 
-def _check_positions(positions):
+def _check_positions(positions, name="positions"):
     positions = np.asarray(positions, dtype=float)
-    if positions.ndim != 4 or positions.shape[-1] != 3:
-        raise ValueError(f"positions must have shape (n_images, n_parts, n_candidates, 3), "
+    if positions.ndim != 4 or positions.shape[-1] < 1:
+        raise ValueError(f"{name} must have shape (n_images, n_parts, n_candidates, d), "
                          f"got {positions.shape}")
     if not np.isfinite(positions).all():
-        raise ValueError("positions contains NaN or infinite coordinates")
+        raise ValueError(f"{name} contains NaN or infinite coordinates")
     return positions
 
 
@@ -41,7 +41,8 @@ def part_losses(positions, y_true, loss="hamming", *, scale=None):
 
     Parameters
     ----------
-    positions : array-like of shape (B, K, n, 3)
+    positions : array-like of shape (B, K, n, d)
+        Coordinates the loss measures (e.g. ``d = 2``: the image plane only).
     y_true : array-like of int, shape (B, K)
         The reference configuration (candidate index per part).
     loss : {"hamming", "distance"}
@@ -73,7 +74,8 @@ def configuration_loss(positions, y_true, y_pred, loss="hamming", *, scale=None,
 
     Parameters
     ----------
-    positions : array-like of shape (B, K, n, 3)
+    positions : array-like of shape (B, K, n, d)
+        Coordinates the loss measures (e.g. ``d = 2``: the image plane only).
     y_true : array-like of int, shape (B, K)
     y_pred : array-like of int, shape (B, K) or (B, m, K)
     loss : {"hamming", "distance", "binarised_mse"}

@@ -46,10 +46,15 @@ class PictorialStructure(StructuredModel):
     scale : float, default=None
         Length scale of the geometric losses (units of the positions); 1 when
         None.
+    loss_dims : {2, 3}, default=3
+        Position coordinates the geometric losses measure: 3 is ``(u, v, z)``,
+        2 the image plane ``(u, v)`` only (what PDJ measures; 2-D labels).
     min_deformation : float or None, default=0.01
         Lower bound on the quadratic deformation weights (``dx^2``, ``dy^2``,
         ``dz^2`` of every edge), keeping the deformation a convex cost (as the
         distance transform requires); None removes the bounds.
+    min_unary : float, array-like of shape (n_features,) or None, default=None
+        Lower bound on every part's unary weights (per feature); None: unbounded.
     latent_radius : float, default=None
         Radius (units of the positions) around a true joint within which a
         candidate counts as consistent with it in :meth:`batch_latent`; None:
@@ -76,14 +81,16 @@ class PictorialStructure(StructuredModel):
     CCCP decreases its objective.
     """
 
-    def __init__(self, skeleton=K2HGD, loss="hamming", tau=0.2, scale=None,
-                 min_deformation=0.01, latent_radius=None, n_features=None, method="auto",
-                 pairwise=True):
+    def __init__(self, skeleton=K2HGD, loss="hamming", tau=0.2, scale=None, loss_dims=3,
+                 min_deformation=0.01, min_unary=None, latent_radius=None, n_features=None,
+                 method="auto", pairwise=True):
         self.skeleton = skeleton
         self.loss = loss
         self.tau = tau
         self.scale = scale
+        self.loss_dims = loss_dims
         self.min_deformation = min_deformation
+        self.min_unary = min_unary
         self.latent_radius = latent_radius
         self.n_features = n_features
         self.method = method
@@ -102,12 +109,27 @@ class PictorialStructure(StructuredModel):
 
     @property
     def lower_bounds(self):
-        """``min_deformation`` on the quadratic deformation weights, ``-inf`` elsewhere."""
-        if self.min_deformation is None or not self.pairwise:
+        """``min_unary`` on the unary weights, ``min_deformation`` on the quadratic
+        deformation weights, ``-inf`` elsewhere; None when nothing is bounded."""
+        deformation = self.pairwise and self.min_deformation is not None
+        if self.min_unary is None and not deformation:
             return None
         lb = np.full(self.size_joint_feature, -np.inf)
-        lb[self.n_parts * self.n_features:].reshape(-1, 6)[:, 1::2] = self.min_deformation
+        cut = self.n_parts * self.n_features
+        if self.min_unary is not None:
+            lb[:cut].reshape(self.n_parts, self.n_features)[:] = self._min_unary()
+        if deformation:
+            lb[cut:].reshape(-1, 6)[:, 1::2] = self.min_deformation
         return lb
+
+    def _min_unary(self):
+        bound = np.asarray(self.min_unary, dtype=float)
+        if bound.ndim > 1 or (bound.ndim == 1 and bound.shape != (self.n_features,)):
+            raise ValueError(f"min_unary must be a number or have shape ({self.n_features},) "
+                             f"(one bound per unary feature), got shape {bound.shape}")
+        if np.isnan(bound).any() or np.isposinf(bound).any():
+            raise ValueError(f"min_unary must be finite or -inf, got {self.min_unary!r}")
+        return bound
 
     def split_weights(self, w):
         """``(w_unary (K, d), deformation (K-1, 6))`` views of a weight vector.
@@ -125,6 +147,8 @@ class PictorialStructure(StructuredModel):
             raise TypeError(f"skeleton must be a Skeleton, got {type(self.skeleton).__name__}")
         if self.loss not in _LOSSES:
             raise ValueError(f"loss must be one of {_LOSSES}, got {self.loss!r}")
+        if self.loss_dims not in (2, 3) or isinstance(self.loss_dims, bool):
+            raise ValueError(f"loss_dims must be 2 or 3, got {self.loss_dims!r}")
         for name in ("tau", "scale", "min_deformation", "latent_radius"):
             value = getattr(self, name)
             if value is None and name != "tau":
@@ -210,6 +234,22 @@ class PictorialStructure(StructuredModel):
                                   self.skeleton, method=self.method)
         return configs
 
+    def batch_max_marginals(self, X, w):
+        """MAP configurations and max-marginals (one batched DP call).
+
+        Returns
+        -------
+        configs : int ndarray of shape (N, K)
+        max_marginals : ndarray of shape (N, K, n)
+            Best score of any configuration that puts part ``k`` on candidate ``i``.
+        """
+        positions, features = X
+        w_unary, deformation = self.split_weights(w)
+        configs, _, max_marginals = tree_max_sum(
+            self._unary(features, w_unary), positions, deformation, self.skeleton,
+            method=self.method, return_max_marginals=True)
+        return configs, max_marginals
+
     def batch_loss_augmented_inference(self, X, Y, w):
         """Most violating configurations, shape (N, K) (one batched DP call)."""
         positions, features = X
@@ -217,12 +257,14 @@ class PictorialStructure(StructuredModel):
         configs, _ = loss_augmented_max_sum(
             self._unary(features, w_unary), positions, deformation, self.skeleton,
             self._reference(np.asarray(Y)), loss=self.loss, scale=self.scale, tau=self.tau,
+            loss_positions=positions[..., :self.loss_dims],
             method=self.method)
         return configs
 
     def batch_loss(self, X, Y, Y_hat):
         """Loss of each predicted configuration, shape (N,)."""
-        return configuration_loss(X[0], self._reference(np.asarray(Y)), Y_hat, self.loss,
+        return configuration_loss(X[0][..., :self.loss_dims], self._reference(np.asarray(Y)),
+                                  Y_hat, self.loss,
                                   scale=self.scale, tau=self.tau)
 
     def batch_latent(self, X, Z, w):
