@@ -52,7 +52,7 @@ class DemoConfig:
 
 DEFAULT = DemoConfig(n_train=1000, n_test=200, n_structured=300, proposer_epochs=20,
                      appearance_epochs=4, appearance_pairs=16000, n_templates=10,
-                     max_cccp_iter=3, max_iter=10)
+                     max_cccp_iter=2, max_iter=10)
 """The full demo (about 10 minutes on 2 CPU cores)."""
 
 QUICK = DemoConfig(n_train=80, n_test=20, n_structured=60, proposer_epochs=2,
