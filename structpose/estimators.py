@@ -473,7 +473,8 @@ class StructPose(BaseEstimator):
         Second stage (cloned); ``None``: ``PartAppearance(random_state=random_state)``.
     skeleton : Skeleton, default=K2HGD
         The parts; a given ``proposer`` must use the same skeleton.
-    C, learner, qp_solver, loss, tau, max_cccp_iter, max_iter, pairwise, inference, camera
+    C, learner, qp_solver, loss, tau, loss_dims, min_deformation, min_heat_weight, \
+    max_cccp_iter, max_iter, pairwise, inference, refine, camera
         Parameters of the structured stage, see :class:`PictorialStructureSVM`.
     n_rounds : int, default=1
         Rounds of the cascade (see above).
@@ -493,10 +494,10 @@ class StructPose(BaseEstimator):
     """
 
     def __init__(self, proposer=None, appearance=None, *, skeleton=K2HGD, C=1.0,
-                 learner="one_slack", qp_solver="osqp", loss="distance", tau=0.2,
-                 max_cccp_iter=5, max_iter=None,
-                 pairwise=True, inference="auto", camera=None, n_rounds=1, n_jobs=None,
-                 random_state=None, verbose=0):
+                 learner="one_slack", qp_solver="osqp", loss="distance", tau=0.2, loss_dims=2,
+                 min_deformation=0.001, min_heat_weight=0.1, max_cccp_iter=5, max_iter=None,
+                 pairwise=True, inference="auto", refine=True, camera=None, n_rounds=1,
+                 n_jobs=None, random_state=None, verbose=0):
         self.proposer = proposer
         self.appearance = appearance
         self.skeleton = skeleton
@@ -505,10 +506,14 @@ class StructPose(BaseEstimator):
         self.qp_solver = qp_solver
         self.loss = loss
         self.tau = tau
+        self.loss_dims = loss_dims
+        self.min_deformation = min_deformation
+        self.min_heat_weight = min_heat_weight
         self.max_cccp_iter = max_cccp_iter
         self.max_iter = max_iter
         self.pairwise = pairwise
         self.inference = inference
+        self.refine = refine
         self.camera = camera
         self.n_rounds = n_rounds
         self.n_jobs = n_jobs
@@ -532,8 +537,10 @@ class StructPose(BaseEstimator):
     def _structure(self):
         return PictorialStructureSVM(
             self.skeleton, C=self.C, learner=self.learner, qp_solver=self.qp_solver, loss=self.loss,
-            tau=self.tau, max_cccp_iter=self.max_cccp_iter, max_iter=self.max_iter,
-            pairwise=self.pairwise, inference=self.inference, camera=self.camera,
+            tau=self.tau, loss_dims=self.loss_dims, min_deformation=self.min_deformation,
+            min_heat_weight=self.min_heat_weight, max_cccp_iter=self.max_cccp_iter,
+            max_iter=self.max_iter, pairwise=self.pairwise, inference=self.inference,
+            refine=self.refine, camera=self.camera,
             n_jobs=self.n_jobs, random_state=self.random_state, verbose=self.verbose)
 
     def _check_X(self, X):

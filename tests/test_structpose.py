@@ -74,6 +74,16 @@ def test_nested_params_and_clone(fitted):
     assert not hasattr(clone(fitted), "structures_")
 
 
+def test_structured_stage_parameters_reach_the_structured_stage(fitted):
+    stage = fitted.structures_[0].get_params()
+    assert (stage["max_iter"], stage["max_cccp_iter"]) == (3, 1)
+    assert (fitted.structures_[0].unary_coef_[:, 0] >= fitted.min_heat_weight).all()
+    flat = {"C": 0.5, "loss_dims": 3, "min_deformation": 0.02, "min_heat_weight": 0.2,
+            "refine": False, "pairwise": False, "inference": "matrix"}
+    stage = clone(fitted).set_params(**flat)._structure().get_params()
+    assert {name: stage[name] for name in flat} == flat
+
+
 @pytest.mark.slow  # covered by test_nested_params_and_clone + the PictorialStructureSVM grid search
 def test_grid_search_over_C():
     X, y = make_depth_poses(48, random_state=0)
