@@ -35,7 +35,7 @@ from .learners.base import BaseSSVM
 from .learners.latent import LatentSSVM
 from .metrics import PAPER_THRESHOLDS, average_pdj_score
 from .models import PictorialStructure
-from .proposals import PartProposer, _parabola_vertex, check_proposals, read_depth
+from .proposals import PartProposer, check_proposals, read_depth, subgrid_offsets
 from .skeleton import K2HGD, Skeleton
 from .utils.validation import (check_consistent_samples, check_depth_images, check_joints,
                                check_positive)
@@ -64,35 +64,6 @@ def _to_model_frame(uvz, person_depth, camera):
     out[..., 1] = (uvz[..., 1] - camera.cy) * z_ref / camera.fy
     out[..., 2] = uvz[..., 2]
     return out / MODEL_UNIT
-
-
-def _grid_refinement(max_marginals, configs, window):
-    """Sub-candidate offsets of the chosen candidates on their window grid.
-
-    The vertex of the parabola through the max-marginal of the chosen
-    candidate and its two neighbours along each grid axis (the structured
-    counterpart of the FCN's sub-pixel heat-map peak).
-
-    Parameters
-    ----------
-    max_marginals : ndarray of shape (N, K, window**2)
-    configs : int ndarray of shape (N, K)
-    window : int
-
-    Returns
-    -------
-    offsets : ndarray of shape (N, K, 2)
-        ``(du, dv)`` in grid steps, each in [-0.5, 0.5].
-    """
-    grid = max_marginals.reshape(max_marginals.shape[:2] + (window, window))
-    i, j = np.divmod(configs, window)
-    n, k = np.indices(configs.shape)
-    last = window - 1
-    du = _parabola_vertex(grid[n, k, i, np.maximum(j - 1, 0)], grid[n, k, i, j],
-                          grid[n, k, i, np.minimum(j + 1, last)], (j > 0) & (j < last))
-    dv = _parabola_vertex(grid[n, k, np.maximum(i - 1, 0), j], grid[n, k, i, j],
-                          grid[n, k, np.minimum(i + 1, last), j], (i > 0) & (i < last))
-    return np.stack([du, dv], axis=-1)
 
 
 class PictorialStructureSVM(BaseEstimator):
@@ -386,8 +357,10 @@ class PictorialStructureSVM(BaseEstimator):
             configs = self.model_.batch_inference(X, self.coef_)
         chosen = np.take_along_axis(proposals.positions, configs[..., None, None], axis=2)[:, :, 0]
         if self.refine:
-            chosen[..., :2] += proposals.spacing * _grid_refinement(max_marginals, configs,
-                                                                    proposals.window)
+            window = proposals.window
+            i, j = np.divmod(configs.reshape(-1), window)
+            offsets = subgrid_offsets(max_marginals.reshape(-1, window, window), i, j)
+            chosen[..., :2] += proposals.spacing * offsets.reshape(configs.shape + (2,))
         chosen[..., 2] += self.depth_offset_
         return chosen
 

@@ -31,7 +31,7 @@ from .utils.validation import (check_consistent_samples, check_depth_images, che
                                check_positive)
 
 __all__ = ["Proposals", "check_proposals", "read_depth", "gaussian_heatmaps", "augment",
-           "HeatmapFCN", "PartProposer"]
+           "subgrid_offsets", "HeatmapFCN", "PartProposer"]
 
 # Images per forward pass at inference, and per chunk of the numpy post-processing.
 _CHUNK = 32
@@ -741,14 +741,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
         n, k, h, w = heatmaps.shape
         maps = heatmaps.reshape(n * k, h, w)
         i, j = np.divmod(maps.reshape(n * k, -1).argmax(-1), w)
-        rows = np.arange(n * k)
-        centre = maps[rows, i, j]
-        du = _parabola_vertex(maps[rows, i, np.maximum(j - 1, 0)], centre,
-                              maps[rows, i, np.minimum(j + 1, w - 1)], (j > 0) & (j < w - 1))
-        dv = _parabola_vertex(maps[rows, np.maximum(i - 1, 0), j], centre,
-                              maps[rows, np.minimum(i + 1, h - 1), j], (i > 0) & (i < h - 1))
         net = self.network_
-        uv = net.offset + net.stride * np.stack([j + du, i + dv], axis=-1)
+        uv = net.offset + net.stride * (np.stack([j, i], axis=-1) + subgrid_offsets(maps, i, j))
         return uv.reshape(n, k, 2)
 
     def _sample_heat(self, heatmaps, uv):
@@ -884,6 +878,36 @@ def augment(images, joints, flip, shift, flip_permutation):
             padded[b, margin - dv:margin - dv + height, margin - du:margin - du + width]
             for b, (du, dv) in enumerate(shift.tolist())])
     return images, joints + shift.to(joints.dtype)[:, None, :]
+
+
+def subgrid_offsets(grids, i, j):
+    """Sub-cell position of a maximum on sampled 2-D grids.
+
+    Along each axis, the vertex of the parabola through the chosen cell and
+    its two neighbours (the sub-pixel refinement of a heat-map peak, or of a
+    max-marginal on a candidate window).
+
+    Parameters
+    ----------
+    grids : ndarray of shape (R, h, w)
+        Sampled scores (``-inf`` marks unavailable cells).
+    i, j : int ndarray of shape (R,)
+        Row and column of the chosen (maximal) cell of each grid.
+
+    Returns
+    -------
+    offsets : ndarray of shape (R, 2)
+        ``(dj, di)``, each in [-0.5, 0.5] cells; 0 on the border, where the
+        neighbours are not concave, or where one is unavailable.
+    """
+    R, h, w = grids.shape
+    rows = np.arange(R)
+    centre = grids[rows, i, j]
+    dj = _parabola_vertex(grids[rows, i, np.maximum(j - 1, 0)], centre,
+                          grids[rows, i, np.minimum(j + 1, w - 1)], (j > 0) & (j < w - 1))
+    di = _parabola_vertex(grids[rows, np.maximum(i - 1, 0), j], centre,
+                          grids[rows, np.minimum(i + 1, h - 1), j], (i > 0) & (i < h - 1))
+    return np.stack([dj, di], axis=-1)
 
 
 def _parabola_vertex(left, centre, right, interior):

@@ -10,10 +10,10 @@ from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import GridSearchCV
 
 from structpose.datasets import make_depth_poses
-from structpose.estimators import MODEL_UNIT, PictorialStructureSVM, _grid_refinement
+from structpose.estimators import MODEL_UNIT, PictorialStructureSVM
 from structpose.metrics import average_pdj_score, make_pdj_scorer, pdj_score
 from structpose.models import PictorialStructure
-from structpose.proposals import Proposals, read_depth
+from structpose.proposals import Proposals, read_depth, subgrid_offsets
 from structpose.skeleton import K2HGD
 
 WINDOW, SPACING = 7, 2
@@ -122,20 +122,21 @@ def test_refined_joints_stay_within_half_a_grid_step(data, fitted):
     np.testing.assert_array_equal(refined[..., 2], chosen[..., 2] + fitted.depth_offset_)
 
 
-def test_grid_refinement_finds_the_vertex_of_a_quadratic_surface():
+def test_subgrid_offsets_find_the_vertex_of_a_quadratic_surface():
     window = 5
     v, u = np.divmod(np.arange(window ** 2), window)
     vertex = np.array([[2.3, 1.8], [1.2, 3.0], [4.0, 2.0]])       # (u, v) in grid steps
     surface = -((u - vertex[:, :1]) ** 2) - 3 * (v - vertex[:, 1:]) ** 2
     configs = np.argmax(surface, axis=1)
-    offsets = _grid_refinement(surface[None], configs[None], window)[0]
-    expected = vertex - np.stack(np.divmod(configs, window)[::-1], axis=-1)
+    i, j = np.divmod(configs, window)
+    offsets = subgrid_offsets(surface.reshape(-1, window, window), i, j)
+    expected = vertex - np.stack([j, i], axis=-1)
     # interior cells recover the vertex exactly; border cells (u = 4) stay put
     np.testing.assert_allclose(offsets[:2], expected[:2])
     np.testing.assert_allclose(offsets[2], [0.0, 0.0])
     # an unavailable neighbour (-inf) leaves that axis unrefined
     surface[0, configs[0] + 1] = -np.inf
-    offsets = _grid_refinement(surface[None], configs[None], window)[0]
+    offsets = subgrid_offsets(surface.reshape(-1, window, window), i, j)
     np.testing.assert_allclose(offsets[0], [0.0, expected[0, 1]])
 
 
