@@ -18,7 +18,7 @@ everywhere, so exact ties follow the tie rule of
 import numba
 import numpy as np
 
-__all__ = ["kernel_array", "transform_lines", "depth_groups", "grid_messages",
+__all__ = ["kernel_array", "part_table", "transform_lines", "depth_groups", "grid_messages",
            "matrix_messages", "backtrack"]
 
 # error_model="numpy": a float division by zero gives inf/NaN as in NumPy
@@ -35,6 +35,17 @@ def kernel_array(a, dtype=None):
     compile per kernel and dtype.
     """
     return np.require(a, dtype, ["C_CONTIGUOUS", "WRITEABLE"])
+
+
+def part_table(positions):
+    """Candidate positions (B, K, n, 3) as the kernels' (image, part) table.
+
+    When every part has the same candidates (dense heat maps pass a broadcast
+    view, stride 0 along parts) the table holds them once: shape (B, 1, n, 3).
+    """
+    if positions.shape[1] > 1 and positions.strides[1] == 0:
+        return positions[:, :1]
+    return positions
 
 
 @_jit

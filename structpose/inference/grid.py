@@ -18,7 +18,7 @@ and the result is exact for that model).
 
 import numpy as np
 
-from ._kernels import depth_groups, grid_messages, kernel_array
+from ._kernels import depth_groups, grid_messages, kernel_array, part_table
 
 __all__ = ["GridLayout", "quantise_depth", "choose_method"]
 
@@ -80,9 +80,8 @@ class GridLayout:
     @classmethod
     def from_positions(cls, positions, grid_shape=None, *, require=True):
         """Detect the grid; None (or ValueError when ``require``) if there is none."""
-        B, K, n, _ = positions.shape
-        if K > 1 and positions.strides[1] == 0:
-            positions = positions[:, :1]            # every part has the same candidates
+        B, _, n, _ = positions.shape
+        positions = part_table(positions)
         if grid_shape is None:
             v_first = positions[0, 0, :, 1]
             cols = int(np.argmax(v_first != v_first[0])) if (v_first != v_first[0]).any() else n

@@ -32,7 +32,7 @@ with depth handled exactly (see :mod:`structpose.inference.grid`).
 
 import numpy as np
 
-from ._kernels import backtrack, kernel_array, matrix_messages
+from ._kernels import backtrack, kernel_array, matrix_messages, part_table
 from ._validation import check_configs, check_tree_inputs
 
 __all__ = ["tree_max_sum", "configuration_score"]
@@ -167,10 +167,7 @@ class TreeProblem:
         self.chunk_size = int(chunk_size)
         self.edge_of = np.full(K, -1, np.intp)
         self.edge_of[skeleton.edges[:, 0]] = np.arange(K - 1)
-        # The kernels read positions as one (image, part) table, stored once
-        # when every part has the same candidates (dense maps: a broadcast view).
-        shared = K > 1 and positions.strides[1] == 0
-        self._positions = kernel_array(positions[:, :1] if shared else positions)
+        self._positions = kernel_array(part_table(positions))
         self._order = kernel_array(skeleton.order, np.intp)
         self._parents = kernel_array(skeleton.parents, np.intp)
 
