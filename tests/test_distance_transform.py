@@ -19,11 +19,13 @@ def reference(f, a, b, x, t):
     return best, arg
 
 
-def integer_line(rng, rows, n, m, p_missing=0.3):
-    f = rng.integers(-6, 7, size=(rows, n)).astype(float)
+def integer_line(rng, rows, n, m, p_missing=0.3, *, values=6, span=12, margin=2):
+    """Integer scores in [-values, values] (some -inf), sources in [-span, span), queries
+    reaching ``margin`` beyond them."""
+    f = rng.integers(-values, values + 1, size=(rows, n)).astype(float)
     f[rng.random(f.shape) < p_missing] = -np.inf
-    x = np.sort(rng.choice(np.arange(-12, 12), n, replace=False)).astype(float)
-    t = np.sort(rng.integers(-14, 14, m)).astype(float)
+    x = np.sort(rng.choice(np.arange(-span, span), n, replace=False)).astype(float)
+    t = np.sort(rng.integers(-span - margin, span + margin, m)).astype(float)
     return f, x, t
 
 
@@ -160,10 +162,7 @@ def test_long_lines_with_ties_match_reference():
     rng = np.random.default_rng(3)
     for _ in range(40):
         n, m = rng.integers(20, 60, size=2)
-        f = rng.integers(-20, 21, size=(4, n)).astype(float)
-        f[rng.random(f.shape) < 0.2] = -np.inf
-        x = np.sort(rng.choice(np.arange(-80, 80), n, replace=False)).astype(float)
-        t = np.sort(rng.integers(-90, 90, m)).astype(float)
+        f, x, t = integer_line(rng, 4, n, m, 0.2, values=20, span=80, margin=10)
         a, b = float(rng.integers(0, 3)), float(rng.integers(-3, 4))
         D, arg = distance_transform(f, a, b, coords=x, query=t)
         D_ref, arg_ref = reference(f, a, b, x, t)
