@@ -195,6 +195,12 @@ def test_bad_input(data, fitted):
         PictorialStructureSVM(C=0).fit(P, y)
     with pytest.raises(ValueError, match="unary_features"):
         PictorialStructureSVM(unary_features=["match"]).fit(P, y)
+    with pytest.raises(ValueError, match="loss_dims must be 2 or 3"):
+        PictorialStructureSVM(loss_dims=1).fit(P, y)
+    with pytest.raises(ValueError, match="min_heat_weight must be >= 0"):
+        PictorialStructureSVM(min_heat_weight=-0.1).fit(P, y)
+    with pytest.raises(TypeError, match="refine must be a bool"):
+        PictorialStructureSVM(refine="yes").fit(P, y)
     two = P.with_features(np.stack([P.heat, P.heat ** 2], axis=-1), ["heat", "heat2"])
     model = PictorialStructureSVM(learner="frank_wolfe", max_iter=2, max_cccp_iter=1)
     with pytest.warns(Warning):
