@@ -8,7 +8,8 @@ Three jobs, each done once here:
   without leaving torch's global state (RNG, deterministic-algorithms flag,
   cuDNN flags) changed afterwards;
 * :func:`cpu_state` / :func:`to_device` keep fitted networks picklable on CPU,
-  so an estimator trained on CUDA loads on a machine without a GPU.
+  so an estimator trained on CUDA loads on a machine without a GPU;
+* :func:`fold_batch_norm` gives the inference copy of a fitted network.
 
 torch is imported only in this module and in the two stage modules, so the
 structured core of structpose does not depend on it.
@@ -20,8 +21,10 @@ import copy
 import numpy as np
 import torch
 from sklearn.utils import check_random_state
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-__all__ = ["resolve_device", "seeded", "cpu_state", "to_device"]
+__all__ = ["resolve_device", "seeded", "cpu_state", "to_device", "fold_batch_norm"]
 
 
 def resolve_device(device):
@@ -131,3 +134,30 @@ def cpu_state(state, names):
 def to_device(module, device):
     """Move ``module`` to ``device`` in eval mode (a no-op when it is already there)."""
     return module.to(device).eval()
+
+
+def fold_batch_norm(module):
+    """Eval-mode copy of ``module`` with batch norm folded into the convolutions.
+
+    Every :class:`~torch.nn.BatchNorm2d` that directly follows a
+    :class:`~torch.nn.Conv2d` in an :class:`~torch.nn.Sequential` is merged
+    into the convolution's weights and bias (and replaced by an identity):
+    the same function in eval mode, one pass over the activations fewer.
+
+    Parameters
+    ----------
+    module : torch.nn.Module
+
+    Returns
+    -------
+    module : torch.nn.Module
+        A new module in eval mode; ``module`` is not changed.
+    """
+    module = copy.deepcopy(module).eval()
+    for block in module.modules():
+        if isinstance(block, nn.Sequential):
+            for i in range(len(block) - 1):
+                if isinstance(block[i], nn.Conv2d) and isinstance(block[i + 1], nn.BatchNorm2d):
+                    block[i] = fuse_conv_bn_eval(block[i], block[i + 1])
+                    block[i + 1] = nn.Identity()
+    return module

@@ -11,6 +11,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.model_selection import KFold
 from sklearn.utils import _safe_indexing
 
+from structpose._torch import fold_batch_norm
 from structpose.proposals import (HeatmapFCN, PartProposer, Proposals, augment, check_proposals,
                                   gaussian_heatmaps, read_depth)
 from structpose.skeleton import K2HGD
@@ -228,6 +229,20 @@ def test_fcn_output_shape_stride_and_parameter_count():
     with torch.no_grad():
         odd = net(torch.rand(1, 1, 41, 50) + 1)
     assert odd.shape[-2:] == net.heatmap_shape((41, 50)) == (10, 13)
+
+
+def test_predicted_heatmaps_equal_the_eval_mode_network(fitted, data):
+    """predict_heatmaps runs the batch-norm-folded copy; it computes the same maps."""
+    X, _ = data
+    net = fitted.network_
+    stats = [m.running_var for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert stats and max(float((v - 1).abs().max()) for v in stats) > 0.05  # trained statistics
+    with torch.no_grad():
+        reference = net.eval()(torch.from_numpy(X[:4, None])).numpy()
+    np.testing.assert_allclose(fitted.predict_heatmaps(X[:4]), reference, atol=1e-5, rtol=1e-4)
+    folded = fold_batch_norm(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())  # original untouched
 
 
 def test_fcn_normalisation_is_depth_offset_invariant():
