@@ -106,6 +106,47 @@ def test_matchnet_dense_embedding_equals_patchwise():
         MatchNet(30)
 
 
+def _matchnet_with_batch_statistics(seed=0):
+    torch.manual_seed(seed)
+    net = MatchNet(32, width=4)
+    for module in net.modules():
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.normal_()
+            module.running_var.uniform_(0.5, 2.0)
+            module.weight.data.normal_()
+            module.bias.data.normal_()
+    net.output.weight.data *= 10  # spread the probabilities over (0, 1)
+    return net.eval()
+
+
+def test_inference_tower_equals_eval_mode_tower():
+    net = _matchnet_with_batch_statistics()
+    region = torch.rand(3, 1, 40, 36)
+    with torch.no_grad():
+        reference = net.embed(region)
+        fused = net.inference_tower()(region.contiguous(memory_format=torch.channels_last))
+    assert reference.abs().max() > 0.1
+    torch.testing.assert_close(fused, reference, atol=1e-5, rtol=1e-5)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in net.inference_tower().modules())
+    with pytest.raises(RuntimeError, match="eval mode"):
+        net.train().inference_tower()
+
+
+@pytest.mark.parametrize("grad", [False, True], ids=["cpu-kernel", "torch"])
+def test_match_probability_equals_softmax_of_all_pair_logits(grad):
+    net = _matchnet_with_batch_statistics(1)
+    candidates = torch.randn(2, 3, 7, 64)
+    templates = torch.randn(3, 4, 64)  # broadcast over the leading 2
+    with torch.set_grad_enabled(grad):
+        probs = net.match_probability(candidates, templates)
+    assert probs.shape == (2, 3, 7, 4)
+    with torch.no_grad():
+        reference = net.match_logits(candidates[..., :, None, :],
+                                     templates[None, :, None, :, :]).softmax(-1)[..., 1]
+    assert 0.05 < reference.std() and reference.min() < 0.3 and reference.max() > 0.7
+    torch.testing.assert_close(probs.detach(), reference, atol=1e-5, rtol=1e-5)
+
+
 def test_templates_are_kmeans_centres_of_ground_truth_patches(fitted, data):
     X, y, p = data
     assert fitted.templates_.shape == (19, 3, 32, 32)
