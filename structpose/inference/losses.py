@@ -27,9 +27,18 @@ def _squared_errors(positions, y_true, scale):
     if y_true.shape != (B, K):
         raise ValueError(f"y_true must have shape ({B}, {K}), got {y_true.shape}")
     scale = check_scale(scale, B)
-    true_pos = np.take_along_axis(positions, y_true[:, :, None, None], axis=2)
-    d = positions - true_pos
-    return (d * d).sum(axis=-1) / (scale * scale)[:, None, None]
+    true_pos = np.take_along_axis(positions, y_true[:, :, None, None], axis=2)[:, :, 0]
+    return _sum_of_squares(positions, true_pos[:, :, None]) / (scale * scale)[:, None, None]
+
+
+def _sum_of_squares(a, b):
+    """``||a - b||^2`` over the last axis, with a and b broadcast."""
+    # One coordinate at a time: NumPy reduces a short last axis (d = 2, 3)
+    # element by element, several times slower than these whole-array ops.
+    out = (a[..., 0] - b[..., 0]) ** 2
+    for c in range(1, a.shape[-1]):
+        out += (a[..., c] - b[..., c]) ** 2
+    return out
 
 
 def part_losses(positions, y_true, loss="hamming", *, scale=None):
@@ -93,16 +102,25 @@ def configuration_loss(positions, y_true, y_pred, loss="hamming", *, scale=None,
     positions = _check_positions(positions)
     B, K, n, _ = positions.shape
     y_pred = check_configs(y_pred, B, K, n, name="y_pred")
-    flat = y_pred.reshape(B, -1, K)
-    k = np.arange(K)[None, None, :]
-    b = np.arange(B)[:, None, None]
-    if loss in DECOMPOSABLE_LOSSES:
-        table = part_losses(positions, y_true, loss, scale=scale)
-        out = table[b, k, flat].sum(axis=-1)
-    elif loss == "binarised_mse":
-        out = (binarised_mean(_squared_errors(positions, y_true, scale), flat) > tau) * 1.0
-    else:
+    y_true = check_configs(y_true, B, K, n, name="y_true")
+    if y_true.shape != (B, K):
+        raise ValueError(f"y_true must have shape ({B}, {K}), got {y_true.shape}")
+    if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    flat = y_pred.reshape(B, -1, K)
+    if loss == "hamming":
+        out = (flat != y_true[:, None, :]).mean(axis=-1)
+    else:
+        # Only the chosen candidates: (B, m, K) squared errors, not the whole (B, K, n) table.
+        k = np.arange(K)[None, None, :]
+        b = np.arange(B)[:, None, None]
+        scale = check_scale(scale, B)
+        sq = _sum_of_squares(positions[b, k, flat], positions[b, k, y_true[:, None, :]])
+        sq /= (scale * scale)[:, None, None]
+        if loss == "distance":
+            out = np.minimum(sq, 1.0).mean(axis=-1)
+        else:
+            out = (sq.mean(axis=-1) > tau) * 1.0
     return out.reshape(y_pred.shape[:-1])
 
 
