@@ -503,8 +503,14 @@ def test_shared_positions_view_equals_a_copy(method):
 
 def test_auto_method_follows_the_cost_model():
     from structpose.inference.grid import GridLayout, choose_method
+    from structpose.inference.tree import make_problem
     W = np.tile([0.0, 1.0, 0.0, 1.0, 0.0, 1.0], (2, 1))
     for side, expected in ((17, "matrix"), (64, "grid")):
         _, pos = dense_candidates(np.zeros((1, 3, side, side)), np.ones((1, side, side)))
         grid = GridLayout.from_positions(pos, (side, side))
         assert choose_method(grid, W, (1, 3, side * side)) == expected
+        unary = np.zeros((1, 3, side * side))
+        problem = make_problem(unary, pos, W, [-1, 0, 0], method="auto")
+        assert problem.method == expected
+        # Windows too small for the grid path skip detecting it at all.
+        assert (problem.grid is None) == (expected == "matrix")

@@ -168,12 +168,16 @@ def choose_method(grid, W, shape):
     """``"grid"`` when the candidates are on a grid and it is estimated faster."""
     if grid is None or (W[:, 1] < 0).any() or (W[:, 3] < 0).any():
         return "matrix"
-    n = shape[2]
     depths = grid.n_depths if W[:, 4:].any() else 1
+    return "grid" if grid_pays_off(shape[2], depths) else "matrix"
+
+
+def grid_pays_off(n, n_depths):
+    """Whether a grid message over ``n`` cells with ``n_depths`` groups beats a matrix one."""
     # Measured on one core of the 2-core benchmark machine (compiled kernels,
     # float64, one message at a time for n = 64..4096, M = 1..8): a matrix
     # message costs ~0.28 ns per candidate pair, a grid message ~(65 + 22 M)
     # ns per cell with M depth groups. So 17x17 windows (n = 289) always
     # favour the matrix path, 32x32 grids the grid path up to M ~ 10 and
     # 64x64 maps up to M ~ 50.
-    return "grid" if 65 + 22 * depths < 0.28 * n else "matrix"
+    return 65 + 22 * n_depths < 0.28 * n

@@ -281,7 +281,7 @@ class TreeProblem:
 def make_problem(unary, positions, deformation, skeleton, *, method="auto", chunk_size=None,
                  grid_shape=None):
     """Validate the inputs and pick the message engine (see :func:`tree_max_sum`)."""
-    from .grid import GridLayout, choose_method  # grid imports this module
+    from .grid import GridLayout, choose_method, grid_pays_off  # grid imports this module
 
     unary, positions, W, skeleton = check_tree_inputs(unary, positions, deformation, skeleton)
     if method not in ("auto", "matrix", "grid"):
@@ -293,6 +293,10 @@ def make_problem(unary, positions, deformation, skeleton, *, method="auto", chun
     if method == "grid":
         grid = GridLayout.from_positions(positions, grid_shape, require=True)
         grid.check_weights(W)
+    elif method == "auto" and not grid_pays_off(unary.shape[2], 1):
+        # Detecting the grid and its depth groups costs more than the matrix
+        # messages it could never beat (e.g. the 17x17 proposal windows).
+        method = "matrix"
     elif method == "auto":
         grid = GridLayout.from_positions(positions, grid_shape, require=False)
         method = choose_method(grid, W, unary.shape)
