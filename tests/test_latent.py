@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
-from structpose.learners import FrankWolfeSSVM, LatentSSVM, OneSlackSSVM
+from structpose.learners import FrankWolfeSSVM, LatentSSVM, NSlackSSVM, OneSlackSSVM
 from structpose.models import MultiClass, PictorialStructure, make_pictorial_problem
 
 
@@ -75,3 +75,33 @@ def test_clone_round_trip():
     assert copy.get_params()["base_learner__C"] == 2.0
     assert copy.get_params()["base_learner__model__latent_radius"] is None
     assert copy.max_cccp_iter == 3 and copy.tol == 0.1
+
+
+@pytest.mark.parametrize("cls", [FrankWolfeSSVM, OneSlackSSVM, NSlackSSVM])
+def test_warm_start_carries_the_dual_over_to_new_latent_labels(latent_data, cls):
+    """A CCCP round changes the imputed configurations, not the loss reference:
+    the re-expressed dual is still a valid lower bound, better than a restart's,
+    and a budget-capped refit ends at a lower objective than a cold one."""
+    X, _, Z = latent_data
+    model = PictorialStructure(latent_radius=0.4)
+    Y1 = model.batch_latent(X, Z, None)
+    params = dict(C=0.3, tol=1e-3, max_iter=50)
+    if cls is FrankWolfeSSVM:
+        params.update(random_state=0)
+    first = cls(model, warm_start=True, **params).fit(X, Y1)
+    Y2 = first.model_.batch_latent(X, Z, first.coef_)           # one CCCP imputation
+    assert (Y2[:, 0] != Y1[:, 0]).any() and (Y2[:, 1] == Y1[:, 1]).all()
+    # all learners share one objective; the exact QP of 1-slack gives its optimum
+    optimum = OneSlackSSVM(model, C=0.3, tol=1e-6).fit(X, Y2).objective(X, Y2)
+    budget = dict(max_iter=3)
+    warm = clone(first).set_params(**budget)
+    warm._solver_state, warm.coef_ = first._solver_state, first.coef_
+    warm.fit(X, Y2)
+    cold = cls(model, **dict(params, **budget)).fit(X, Y2)
+    assert cold.history_["dual"][0] < warm.history_["dual"][0] <= optimum * (1 + 1e-6)
+    assert warm.objective(X, Y2) < cold.objective(X, Y2)
+    # a new loss reference cannot reuse the dual: the refit starts from zero
+    Y3 = Y2.copy()
+    Y3[:, 1] = Y2[:, 0]
+    restarted = cls(model, warm_start=True, **params).fit(X, Y2).fit(X, Y3)
+    assert restarted.history_["dual"][0] == cls(model, **params).fit(X, Y3).history_["dual"][0]

@@ -60,7 +60,10 @@ class BaseSSVM(BaseEstimator):
         learner, which has no dual, uses the relative primal decrease).
     warm_start : bool, default=False
         Start from the previous ``coef_`` (and the solver's dual state when
-        refitting on the same data) instead of from ``w = max(0, lower_bounds)``.
+        refitting on the same inputs) instead of from ``w = max(0, lower_bounds)``.
+        The dual state carries over to new labels of the same inputs (each
+        CCCP round of :class:`~structpose.learners.latent.LatentSSVM`) where
+        the solver can re-express it (see :meth:`_relabel`).
     n_jobs : int, default=None
         Parallel jobs for the batched oracle (joblib semantics; the active
         ``joblib.parallel_config`` decides when None). The samples are split
@@ -122,7 +125,7 @@ class BaseSSVM(BaseEstimator):
                  and self.coef_.shape == w0.shape)
         if reuse:
             w0 = np.maximum(self.coef_, self._lb)
-        fingerprint = joblib.hash((X, Y, model.get_params()))
+        fingerprint = joblib.hash((X, model.get_params()))
         state = getattr(self, "_solver_state", None) if reuse else None
         if state is not None and state.get("fingerprint") != fingerprint:
             state = None
@@ -131,8 +134,15 @@ class BaseSSVM(BaseEstimator):
         self._history = {k: [] for k in _HISTORY_KEYS}
         self._t0 = time.perf_counter()
         psi_true = model.batch_joint_feature(X, Y)
+        reference = model.loss_reference(Y)
+        if state is not None and not np.array_equal(state["reference"], reference):
+            state = None
+        elif state is not None:
+            shift = psi_true - state["psi_true"]
+            state = state if not shift.any() else self._relabel(state, shift)
         w, converged, state = self._solve(X, Y, psi_true, w0, state)
-        state = dict(state or {}, fingerprint=fingerprint)
+        state = dict(state or {}, fingerprint=fingerprint, psi_true=psi_true,
+                     reference=reference)
         self._solver_state = state
         self.coef_ = np.maximum(w, self._lb)
         self.history_ = {k: np.asarray(v, dtype=float) for k, v in self._history.items()}
@@ -148,6 +158,18 @@ class BaseSSVM(BaseEstimator):
     def _solve(self, X, Y, psi_true, w0, state):
         """Run the solver; return ``(w, converged, solver_state)``."""
         raise NotImplementedError
+
+    def _relabel(self, state, shift):
+        """The solver state for new labels of the same inputs, or None to restart.
+
+        ``shift`` (n_samples, size_joint_feature) is ``psi(x_i, y_i_new) -
+        psi(x_i, y_i_old)``. Dual variables are distributions over each
+        sample's labels; only their images ``psi(x_i, y_i) - psi(x_i, y)``
+        involve ``y_i``, so they move by ``shift`` and stay feasible; the
+        losses stay as they are (``fit`` calls this only when
+        ``model.loss_reference`` of the labels is unchanged).
+        """
+        return None
 
     # -- shared machinery ------------------------------------------------------
     def _oracle(self, X, Y, w, psi_true, idx=None):

@@ -82,6 +82,11 @@ class _CuttingPlaneSSVM(BaseSSVM):
         violated = np.flatnonzero(hinge > xi + 1e-12 * np.maximum(1.0, np.abs(xi)))
         return dpsi[violated], loss[violated], violated
 
+    def _relabel(self, state, shift):
+        # A 1-slack row sums all samples' constraints; an n-slack row is one sample's.
+        moved = shift.sum(axis=0)[None] if self._one_slack else shift[state["slack"]]
+        return dict(state, G=state["G"] + moved)
+
     def _violation(self, hinge, xi):
         if self._one_slack:
             return max(hinge.sum() - xi[0], 0.0)

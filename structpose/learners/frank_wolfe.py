@@ -54,9 +54,10 @@ class FrankWolfeSSVM(BaseSSVM):
     cache_size : int, default=10
         Labels cached per block (0: every block step calls the oracle).
     warm_start : bool, default=False
-        Start from the previous dual state when refitting on the same data
-        (any ``C``); on new data the dual restarts from zero (a dual method
-        cannot start from an arbitrary ``w``).
+        Start from the previous dual state when refitting on the same inputs
+        (any ``C``, and new labels: the dual images ``u_i`` move by the change
+        of ``psi(x_i, y_i)``); on new inputs the dual restarts from zero (a
+        dual method cannot start from an arbitrary ``w``).
     """
 
     def __init__(self, model, C=1.0, max_iter=200, tol=1e-4, averaging=False, sampling="gap",
@@ -66,6 +67,9 @@ class FrankWolfeSSVM(BaseSSVM):
         self.cache_size = cache_size
         self.averaging = averaging
         self.sampling = sampling
+
+    def _relabel(self, state, shift):
+        return dict(state, u=state["u"] + shift)
 
     def _dual(self, u_sum, l_sum):
         v = self.C * u_sum

@@ -25,6 +25,10 @@ will recognise it) is:
     The latent hook: impute the best-scoring label consistent with the
     observed (weak) label ``z``; ``w=None`` gives the model's documented
     initial imputation.
+``loss_reference(Y)``
+    The part of the labels the loss is measured against (default: all of
+    ``Y``). Warm-started learners keep their dual state across new labels
+    only when it is unchanged.
 
 A dataset ``X`` is an array whose first axis indexes samples or a tuple of such
 arrays (models document theirs); :meth:`StructuredModel.n_samples` and
@@ -122,6 +126,10 @@ class StructuredModel(BaseEstimator):
 
     def batch_latent(self, X, Z, w):
         raise NotImplementedError(f"{type(self).__name__} has no latent variables")
+
+    def loss_reference(self, Y):
+        """The labels' part that every loss is measured against (default: ``Y``)."""
+        return Y
 
     # -- single-sample contract ----------------------------------------------
     def joint_feature(self, x, y):

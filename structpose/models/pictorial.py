@@ -204,9 +204,9 @@ class PictorialStructure(StructuredModel):
         """Configuration used by the joint feature."""
         return Y if Y.ndim == 2 else Y[:, 0]
 
-    @staticmethod
-    def _reference(Y):
-        """Configuration the loss is measured against."""
+    def loss_reference(self, Y):
+        """Configuration the loss is measured against, (N, K)."""
+        Y = np.asarray(Y)
         return Y if Y.ndim == 2 else Y[:, 1]
 
     def _unary(self, features, w_unary):
@@ -256,14 +256,14 @@ class PictorialStructure(StructuredModel):
         w_unary, deformation = self.split_weights(w)
         configs, _ = loss_augmented_max_sum(
             self._unary(features, w_unary), positions, deformation, self.skeleton,
-            self._reference(np.asarray(Y)), loss=self.loss, scale=self.scale, tau=self.tau,
+            self.loss_reference(Y), loss=self.loss, scale=self.scale, tau=self.tau,
             loss_positions=positions[..., :self.loss_dims],
             method=self.method)
         return configs
 
     def batch_loss(self, X, Y, Y_hat):
         """Loss of each predicted configuration, shape (N,)."""
-        return configuration_loss(X[0][..., :self.loss_dims], self._reference(np.asarray(Y)),
+        return configuration_loss(X[0][..., :self.loss_dims], self.loss_reference(Y),
                                   Y_hat, self.loss,
                                   scale=self.scale, tau=self.tau)
 
