@@ -203,3 +203,17 @@ def test_learners_and_models_do_not_import_torch():
     code = ("import sys, structpose.learners, structpose.models; "
             "sys.exit('torch' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+@pytest.mark.parametrize("averaging", [False, True])
+def test_frank_wolfe_returns_the_best_certified_iterate(pictorial_data, averaging):
+    """BCFW's primal is not monotone: a capped run returns its lowest-objective iterate."""
+    import warnings
+    X, Y = pictorial_data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        learner = FrankWolfeSSVM(PictorialStructure(), C=1.0, max_iter=8, tol=1e-9,
+                                 averaging=averaging, random_state=0).fit(X, Y)
+    primal = learner.history_["primal"]
+    assert np.all(np.diff(primal) <= 0)
+    assert learner.objective(X, Y) == pytest.approx(primal[-1], rel=1e-9)

@@ -44,8 +44,10 @@ class FrankWolfeSSVM(BaseSSVM):
         Also track the weighted average of the iterates (weight ``2/(k+2)``
         for block step ``k``, as in the paper; the dual variables are averaged
         alongside). Each epoch both points are then evaluated (a second
-        batched oracle pass): the one with the lower primal objective is kept
-        and the larger of the two duals certifies the gap.
+        batched oracle pass) and the larger of the two duals certifies the
+        gap. Either way the learner returns the evaluated iterate with the
+        lowest primal objective (``history_["primal"]`` records that best
+        value so far): BCFW increases the dual monotonically, not the primal.
     sampling : {"gap", "perm"}, default="gap"
         Block order: blocks drawn with probability proportional to their
         gap at the last epoch's certification pass (Osokin et al. 2016; the
@@ -90,6 +92,9 @@ class FrankWolfeSSVM(BaseSSVM):
                        np.zeros(n, dtype=int))
         block_gap = None
         k, converged = 0, False
+        # BCFW increases the dual monotonically, not the primal: return the
+        # certified iterate with the lowest primal objective, not the last.
+        best_primal, w_best = np.inf, None
         # epoch 0 only certifies the starting point (a converged warm start stops there)
         for epoch in progress(range(self.max_iter + 1), verbose=self.verbose,
                               desc="FrankWolfeSSVM"):
@@ -100,17 +105,19 @@ class FrankWolfeSSVM(BaseSSVM):
             w, dual = self._dual(u_sum, l_sum)
             dpsi, loss = self._oracle(X, Y, w, psi_true)
             block_gap = np.maximum(C * (loss - ell - (dpsi - u) @ w), 0.0)
-            primal, w_best = self._primal(w, dpsi, loss), w
+            primal = self._primal(w, dpsi, loss)
+            if primal < best_primal:
+                best_primal, w_best = primal, w
             if self.averaging and epoch:
-                # both duals are lower bounds: certify with the better one and
-                # return whichever point has the lower primal objective
+                # both duals are lower bounds: certify with the better one
                 w_avg, dual_avg = self._dual(*self._average)
                 dpsi, loss = self._oracle(X, Y, w_avg, psi_true)
                 primal_avg = self._primal(w_avg, dpsi, loss)
                 dual = max(dual, dual_avg)
-                if primal_avg < primal:
-                    w_best, primal = w_avg, primal_avg
-            if self._record(primal, dual):
+                if primal_avg < best_primal:
+                    best_primal, w_best = primal_avg, w_avg
+            # the gap certifies the point that would be returned now
+            if self._record(best_primal, dual):
                 converged = True
                 break
         del self._average, self._cache
