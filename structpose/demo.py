@@ -182,11 +182,11 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
 
     say("[3/4] training the structured SVMs (latent CCCP; iterations capped, so "
         "convergence warnings are silenced)")
-    # Block-coordinate Frank-Wolfe passes fit the 10-minute budget; 1-slack
-    # with 100 iterations was slower and, unconverged, worse on this data
-    # (validation set: average PDJ 25.8 against 43-46). C was chosen on a
-    # validation set of hard images, not on the test set.
-    common = dict(learner="frank_wolfe", C=1.0, max_cccp_iter=config.max_cccp_iter,
+    # Ten block-coordinate Frank-Wolfe passes per CCCP round leave a duality
+    # gap of about 10 % at C = 0.01 and fit the 10-minute budget. C and the
+    # estimator's floors were chosen on a validation set of hard images, not
+    # on the test set.
+    common = dict(learner="frank_wolfe", C=0.01, max_cccp_iter=config.max_cccp_iter,
                   max_iter=config.max_iter, n_jobs=n_jobs,
                   random_state=random_state,
                   verbose=max(verbose - 1, 0))

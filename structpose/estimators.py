@@ -87,14 +87,20 @@ class PictorialStructureSVM(BaseEstimator):
     ----------
     skeleton : Skeleton, default=K2HGD
     learner : {"one_slack", "n_slack", "frank_wolfe", "subgradient"} or BaseSSVM, default="one_slack"
-        The convex solver inside CCCP (all share one objective). With few
-        passes Frank-Wolfe is far from its optimum on 289-candidate proposals
-        (measured: duality gap 65 % of the objective after 10 passes, with
-        negative heat weights), so cap ``max_iter`` with care. An instance is cloned, its ``model``
-        replaced, and ``C``/``max_iter``/``tol``/``n_jobs``/``random_state``/
-        ``verbose`` of this estimator are *not* applied to it.
-    C : float, default=1.0
-        Regularisation: the objective is ``0.5 ||w||^2 + C sum_i xi_i``.
+        The convex solver inside CCCP (all share one objective; how fast
+        they converge depends on ``C``, see below). An instance is cloned,
+        its ``model`` replaced, and ``C``/``max_iter``/``tol``/``n_jobs``/
+        ``random_state``/``verbose`` of this estimator are *not* applied to it.
+    C : float, default=0.01
+        Regularisation: the objective is ``0.5 ||w||^2 + C sum_i xi_i``. The
+        joint-feature differences of 289-candidate proposals have norms of
+        about 20 against losses <= 1, so C = 1 is close to a hard margin: at
+        C = 1, 20 Frank-Wolfe passes on 300 images found no point below the
+        starting point's objective (relative duality gap 97 %), while at
+        C = 0.01 10 passes left a gap of about 10 %. Validation average PDJ
+        (hard synthetic images): 50.3 at C = 0.01 against 48.8 at C = 0.1 and
+        1 (``min_heat_weight=0.1``); 50.7 at C = 0.01 against 50.2 at 0.02
+        (``min_heat_weight=0.2``).
     qp_solver : str, default="osqp"
         QP backend of the cutting-plane learners (ignored by the others).
     loss : {"distance", "hamming", "binarised_mse"}, default="distance"
@@ -125,15 +131,18 @@ class PictorialStructureSVM(BaseEstimator):
         images, 0.01 was stronger than the pose variety supports (most edges
         sat at the bound; PDJ 21.1 / 42.3 / 51.2 / 58.2 against 24.6 / 44.6 /
         54.6 / 60.6 with 0.001).
-    min_heat_weight : float or None, default=0.1
+    min_heat_weight : float or None, default=0.2
         Lower bound on each part's weight of the ``"heat"`` feature; the other
         unary features (match probabilities) get weights >= 0. Unary features
         are evidence for the part, so their weights should not be negative;
         without a positive floor on the FCN score, the hinge loss drives the
         heat weight of the parts the FCN often misses (wrists, hands) to about
         0 and even below, and the part then takes an arbitrary candidate
-        (measured: one of 19 parts at -0.018 after 10 Frank-Wolfe passes). None:
-        unbounded unary weights.
+        (measured: one of 19 parts at -0.018 after 10 Frank-Wolfe passes).
+        The networks' scores on their own training images are more reliable
+        than on new ones, so the floor also keeps the FCN's robustness (at
+        C = 0.01, validation PDJ@0.20 of 64.8, 66.1 and 66.3 with floors 0, 0.2
+        and 0.4; average 50.1, 50.7, 49.8). None: unbounded unary weights.
     max_cccp_iter : int, default=5
     max_iter : int, default=None
         Iterations of the inner learner per CCCP round; ``None`` keeps the
@@ -174,10 +183,10 @@ class PictorialStructureSVM(BaseEstimator):
     feature_names_ : list of str
     """
 
-    def __init__(self, skeleton=K2HGD, *, learner="one_slack", C=1.0, qp_solver="osqp",
+    def __init__(self, skeleton=K2HGD, *, learner="one_slack", C=0.01, qp_solver="osqp",
                  loss="distance", tau=0.2, loss_scale=0.1, loss_dims=2, latent_radius=0.05,
                  pairwise=True,
-                 unary_features=None, min_deformation=0.001, min_heat_weight=0.1,
+                 unary_features=None, min_deformation=0.001, min_heat_weight=0.2,
                  max_cccp_iter=5, max_iter=None,
                  tol=1e-3, inference="auto", refine=True, camera=None, n_jobs=None,
                  random_state=None, verbose=0):
@@ -466,9 +475,9 @@ class StructPose(BaseEstimator):
         ``(height, width)`` of the training images; ``predict`` requires it.
     """
 
-    def __init__(self, proposer=None, appearance=None, *, skeleton=K2HGD, C=1.0,
+    def __init__(self, proposer=None, appearance=None, *, skeleton=K2HGD, C=0.01,
                  learner="one_slack", qp_solver="osqp", loss="distance", tau=0.2, loss_dims=2,
-                 min_deformation=0.001, min_heat_weight=0.1, max_cccp_iter=5, max_iter=None,
+                 min_deformation=0.001, min_heat_weight=0.2, max_cccp_iter=5, max_iter=None,
                  pairwise=True, inference="auto", refine=True, camera=None, n_rounds=1,
                  n_jobs=None, random_state=None, verbose=0):
         self.proposer = proposer
