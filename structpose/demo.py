@@ -52,7 +52,7 @@ class DemoConfig:
 
 DEFAULT = DemoConfig(n_train=1000, n_test=200, n_structured=300, proposer_epochs=20,
                      appearance_epochs=4, appearance_pairs=16000, n_templates=10,
-                     max_cccp_iter=2, max_iter=10)
+                     max_cccp_iter=2, max_iter=20)
 """The full demo (about 10 minutes on 2 CPU cores)."""
 
 QUICK = DemoConfig(n_train=80, n_test=20, n_structured=60, proposer_epochs=2,
@@ -182,10 +182,10 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
 
     say("[3/4] training the structured SVMs (latent CCCP; iterations capped, so "
         "convergence warnings are silenced)")
-    # Ten block-coordinate Frank-Wolfe passes per CCCP round leave a duality
-    # gap of about 10 % at C = 0.01 and fit the 10-minute budget. C and the
-    # estimator's floors were chosen on a validation set of hard images, not
-    # on the test set.
+    # At C = 0.01, 20 block-coordinate Frank-Wolfe passes per CCCP round leave
+    # a duality gap below 4 % (10 passes: about 10 %) and fit the 10-minute
+    # budget. C, the passes and the estimator's floors were chosen on a
+    # validation set of hard images, not on the test set.
     common = dict(learner="frank_wolfe", C=0.01, max_cccp_iter=config.max_cccp_iter,
                   max_iter=config.max_iter, n_jobs=n_jobs,
                   random_state=random_state,
