@@ -205,15 +205,22 @@ def test_learners_and_models_do_not_import_torch():
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
-@pytest.mark.parametrize("averaging", [False, True])
-def test_frank_wolfe_returns_the_best_certified_iterate(pictorial_data, averaging):
-    """BCFW's primal is not monotone: a capped run returns its lowest-objective iterate."""
+@pytest.mark.parametrize("learner", [
+    FrankWolfeSSVM(PictorialStructure(), C=1.0, max_iter=8, tol=1e-9, random_state=0),
+    FrankWolfeSSVM(PictorialStructure(), C=1.0, max_iter=8, tol=1e-9, averaging=True,
+                   random_state=0),
+    OneSlackSSVM(PictorialStructure(), C=1.0, max_iter=6, tol=1e-9),
+    NSlackSSVM(PictorialStructure(), C=1.0, max_iter=3, tol=1e-9)],
+    ids=["bcfw", "bcfw-averaging", "one-slack", "n-slack"])
+def test_capped_learners_return_their_best_certified_point(pictorial_data, learner):
+    """Neither BCFW nor the cutting-plane QP solutions decrease the primal monotonically:
+    a capped run returns its lowest-objective evaluated point."""
     import warnings
     X, Y = pictorial_data
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        learner = FrankWolfeSSVM(PictorialStructure(), C=1.0, max_iter=8, tol=1e-9,
-                                 averaging=averaging, random_state=0).fit(X, Y)
+        learner = clone(learner).fit(X, Y)
     primal = learner.history_["primal"]
+    primal = primal[np.isfinite(primal)]          # cached rounds evaluate no primal
     assert np.all(np.diff(primal) <= 0)
     assert learner.objective(X, Y) == pytest.approx(primal[-1], rel=1e-9)

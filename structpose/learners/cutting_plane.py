@@ -59,6 +59,10 @@ class _CuttingPlaneSSVM(BaseSSVM):
         the oracle when they are violated again.
     cache_size : int, default=10
         Cached labels per sample (0 disables the cache).
+
+    The learner returns the oracle-evaluated point with the lowest primal
+    objective (``history_["primal"]`` records that best value so far): the
+    working-set QP's solutions do not decrease the primal monotonically.
     """
 
     _one_slack = None
@@ -123,6 +127,9 @@ class _CuttingPlaneSSVM(BaseSSVM):
         cache_dpsi = np.zeros((n, cache_size + 1, d))
         cache_loss = np.zeros((n, cache_size + 1))
         cache_next, last_primal, converged = 0, np.inf, False
+        # The primal is not monotone along the QP solutions: return the
+        # evaluated point with the lowest primal objective, not the last one.
+        best_primal, w_best = np.inf, w
         rows = np.arange(n)
         for _ in progress(range(self.max_iter), verbose=self.verbose,
                           desc=type(self).__name__):
@@ -142,11 +149,14 @@ class _CuttingPlaneSSVM(BaseSSVM):
                 hinge = loss - dpsi @ w
                 last_primal = self._primal(w, dpsi, loss)
                 last_gap = last_primal - dual
+                if last_primal < best_primal:
+                    best_primal, w_best = last_primal, w
                 if cache_size:
                     cache_dpsi[:, 1 + cache_next] = dpsi
                     cache_loss[:, 1 + cache_next] = loss
                     cache_next = (cache_next + 1) % cache_size
-                if self._record(last_primal, dual):
+                # the gap certifies the point that would be returned now
+                if self._record(best_primal, dual):
                     converged = True
                     break
             G_new, b_new, slack_new = self._cuts(dpsi, loss, hinge, xi)
@@ -171,7 +181,7 @@ class _CuttingPlaneSSVM(BaseSSVM):
                 age = np.where(alpha > 1e-10 * C, 0, age + 1)
                 keep = age <= window
                 G, b, slack, alpha, age = G[keep], b[keep], slack[keep], alpha[keep], age[keep]
-        return w, converged, dict(G=G, b=b, slack=slack, alpha=alpha)
+        return w_best, converged, dict(G=G, b=b, slack=slack, alpha=alpha)
 
 
 class NSlackSSVM(_CuttingPlaneSSVM):
