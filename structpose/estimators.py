@@ -88,9 +88,13 @@ class PictorialStructureSVM(BaseEstimator):
     skeleton : Skeleton, default=K2HGD
     learner : {"one_slack", "n_slack", "frank_wolfe", "subgradient"} or BaseSSVM, default="one_slack"
         The convex solver inside CCCP (all share one objective; how fast
-        they converge depends on ``C``, see below). An instance is cloned,
-        its ``model`` replaced, and ``C``/``max_iter``/``tol``/``n_jobs``/
-        ``random_state``/``verbose`` of this estimator are *not* applied to it.
+        they converge depends on ``C``, see below). On 300 synthetic images
+        at C = 0.01, 20 Frank-Wolfe passes (about 40 s) reached a relative
+        duality gap of 3 %, while 100 1-slack rounds (40 s) found no point
+        below the starting objective (gap 30 %); the demo uses Frank-Wolfe.
+        An instance is cloned, its ``model`` replaced, and ``C``/``max_iter``/
+        ``tol``/``n_jobs``/``random_state``/``verbose`` of this estimator are
+        *not* applied to it.
     C : float, default=0.01
         Regularisation: the objective is ``0.5 ||w||^2 + C sum_i xi_i``. The
         joint-feature differences of 289-candidate proposals have norms of
