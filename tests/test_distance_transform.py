@@ -29,12 +29,17 @@ def integer_line(rng, rows, n, m, p_missing=0.3, *, values=6, span=12, margin=2)
     return f, x, t
 
 
-def test_matches_reference_with_offsets_steps_and_ties():
-    rng = np.random.default_rng(0)
-    for _ in range(300):
-        n, m = rng.integers(1, 10, size=2)
-        f, x, t = integer_line(rng, 5, n, m)
-        a, b = float(rng.integers(0, 4)), float(rng.integers(-4, 5))
+@pytest.mark.parametrize("seed, repeats, sizes, rows, line, a_max, b_max", [
+    (0, 300, (1, 10), 5, dict(), 4, 4),
+    # Deep envelopes (many pops) and exact ties on integer data.
+    (3, 40, (20, 60), 4, dict(p_missing=0.2, values=20, span=80, margin=10), 3, 3),
+], ids=["offsets-steps-ties", "long-lines-ties"])
+def test_matches_reference(seed, repeats, sizes, rows, line, a_max, b_max):
+    rng = np.random.default_rng(seed)
+    for _ in range(repeats):
+        n, m = rng.integers(*sizes, size=2)
+        f, x, t = integer_line(rng, rows, n, m, **line)
+        a, b = float(rng.integers(0, a_max)), float(rng.integers(-b_max, b_max + 1))
         D, arg = distance_transform(f, a, b, coords=x, query=t)
         D_ref, arg_ref = reference(f, a, b, x, t)
         np.testing.assert_array_equal(D, D_ref)
@@ -155,19 +160,6 @@ def test_property_random_lines(n, m, a, b, seed, p_missing):
     d = t[None, :] - x[arg.clip(0)]
     chosen = np.where(arg >= 0, np.take_along_axis(f, arg.clip(0), 1) - a * d * d - b * d, -np.inf)
     np.testing.assert_allclose(chosen, D_ref, rtol=1e-12, atol=1e-9)
-
-
-def test_long_lines_with_ties_match_reference():
-    # Deep envelopes (many pops) and exact ties on integer data.
-    rng = np.random.default_rng(3)
-    for _ in range(40):
-        n, m = rng.integers(20, 60, size=2)
-        f, x, t = integer_line(rng, 4, n, m, 0.2, values=20, span=80, margin=10)
-        a, b = float(rng.integers(0, 3)), float(rng.integers(-3, 4))
-        D, arg = distance_transform(f, a, b, coords=x, query=t)
-        D_ref, arg_ref = reference(f, a, b, x, t)
-        np.testing.assert_array_equal(D, D_ref)
-        np.testing.assert_array_equal(arg, arg_ref)
 
 
 def test_float32_matches_float64_on_integer_data():
