@@ -20,12 +20,18 @@ def _check_positions(positions, name="positions"):
     return positions
 
 
-def _squared_errors(positions, y_true, scale):
-    """``||pos[b,k,c] - pos[b,k,y_true[b,k]]||^2 / scale_b^2`` for every candidate: (B, K, n)."""
-    B, K, n, _ = positions.shape
+def _check_reference(y_true, B, K, n):
+    """The reference configurations: int (B, K) candidate indices in [0, n)."""
     y_true = check_configs(y_true, B, K, n, name="y_true")
     if y_true.shape != (B, K):
         raise ValueError(f"y_true must have shape ({B}, {K}), got {y_true.shape}")
+    return y_true
+
+
+def _squared_errors(positions, y_true, scale):
+    """``||pos[b,k,c] - pos[b,k,y_true[b,k]]||^2 / scale_b^2`` for every candidate: (B, K, n)."""
+    B, K, n, _ = positions.shape
+    y_true = _check_reference(y_true, B, K, n)
     scale = check_scale(scale, B)
     true_pos = np.take_along_axis(positions, y_true[:, :, None, None], axis=2)[:, :, 0]
     return _sum_of_squares(positions, true_pos[:, :, None]) / (scale * scale)[:, None, None]
@@ -67,9 +73,7 @@ def part_losses(positions, y_true, loss="hamming", *, scale=None):
     positions = _check_positions(positions)
     B, K, n, _ = positions.shape
     if loss == "hamming":
-        y_true = check_configs(y_true, B, K, n, name="y_true")
-        if y_true.shape != (B, K):
-            raise ValueError(f"y_true must have shape ({B}, {K}), got {y_true.shape}")
+        y_true = _check_reference(y_true, B, K, n)
         out = np.ones((B, K, n)) / K
         np.put_along_axis(out, y_true[:, :, None], 0.0, axis=2)
         return out
@@ -102,9 +106,7 @@ def configuration_loss(positions, y_true, y_pred, loss="hamming", *, scale=None,
     positions = _check_positions(positions)
     B, K, n, _ = positions.shape
     y_pred = check_configs(y_pred, B, K, n, name="y_pred")
-    y_true = check_configs(y_true, B, K, n, name="y_true")
-    if y_true.shape != (B, K):
-        raise ValueError(f"y_true must have shape ({B}, {K}), got {y_true.shape}")
+    y_true = _check_reference(y_true, B, K, n)
     if loss not in LOSSES:
         raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
     flat = y_pred.reshape(B, -1, K)
