@@ -143,10 +143,10 @@ class PictorialStructureSVM(BaseEstimator):
         heat weight of the parts the FCN often misses (wrists, hands) to about
         0 and even below, and the part then takes an arbitrary candidate
         (measured: one of 19 parts at -0.018 after 10 Frank-Wolfe passes).
-        The networks' scores on their own training images are more reliable
-        than on new ones, so the floor also keeps the FCN's robustness (at
-        C = 0.01, validation PDJ@0.20 of 64.8, 66.1 and 66.3 with floors 0, 0.2
-        and 0.4; average 50.1, 50.7, 49.8). None: unbounded unary weights.
+        The floor also keeps some of the FCN's robustness to gross errors,
+        which the learned match weights trade for precision (at C = 0.01,
+        validation PDJ@0.20 of 64.8, 66.1 and 66.3 with floors 0, 0.2 and 0.4;
+        average 50.1, 50.7, 49.8). None: unbounded unary weights.
     max_cccp_iter : int, default=5
     max_iter : int, default=None
         Iterations of the inner learner per CCCP round; ``None`` keeps the
