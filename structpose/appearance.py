@@ -28,7 +28,7 @@ from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
 from ._torch import cpu_state, fold_batch_norm, resolve_device, seeded, to_device
-from .proposals import _CHUNK, check_proposals, read_depth
+from .candidates import CHUNK, check_proposals, read_depth
 from .utils.progress import progress
 from .utils.validation import check_consistent_samples, check_joints, check_positive
 
@@ -199,9 +199,8 @@ class MatchNet(nn.Module):
     def inference_tower(self):
         """The tower for inference: batch norm folded in, channels-last weights.
 
-        Equal to :attr:`tower` in eval mode up to rounding. Fed channels-last
-        patches, it ran 2.4x faster on CPU than the eval-mode tower
-        (measured on 64x64 regions, 2 cores).
+        Equal to :attr:`tower` in eval mode up to rounding; fed channels-last
+        patches it is the faster CPU path (``benchmarks/RESULTS.md``).
         """
         if self.training:
             raise RuntimeError("inference_tower needs the network in eval mode")
@@ -213,8 +212,7 @@ class MatchNet(nn.Module):
         Equal to ``match_logits(...).softmax(-1)[..., 1]`` for all pairs: the
         sigmoid of the match-minus-no-match logit. On CPU a compiled kernel
         fuses hidden layer, ReLU and output, so the (..., m, T, n_hidden)
-        pair activations are never stored (measured 8x faster than the
-        broadcast torch expression for 19 x 289 candidates and 10 templates).
+        pair activations are never stored.
 
         Parameters
         ----------
@@ -407,7 +405,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
 
         # Templates: K-means on the ground-truth patches of each part.
         images = np.repeat(np.arange(n), k)
-        gt_depth = read_depth(depth, gt, np.median(proposals.peaks[..., 2], axis=1))
+        gt_depth = read_depth(depth, gt, proposals.person_depth)
         gt_patches = self._patches(depth, images, gt.reshape(-1, 2), gt_depth.ravel())
         gt_patches = gt_patches.reshape(n, k, self.patch_size, self.patch_size)
         templates = np.empty((k, self.n_templates, self.patch_size, self.patch_size), np.float32)
@@ -490,8 +488,8 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             template_emb = embed(self.templates_.reshape(k * n_templates,
                                                          *self.templates_.shape[2:]))
             template_emb = template_emb.reshape(k, n_templates, -1)
-            for start in range(0, n, _CHUNK):
-                stop = min(start + _CHUNK, n)
+            for start in range(0, n, CHUNK):
+                stop = min(start + CHUNK, n)
                 images = np.repeat(np.arange(start, stop), k)
                 origin = proposals.grid_origin[start:stop].reshape(-1, 2)
                 raw = extract_patches(proposals.depth, images, origin - self.patch_size // 2,

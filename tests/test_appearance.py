@@ -11,7 +11,8 @@ from sklearn.pipeline import make_pipeline
 
 from structpose.appearance import (MatchNet, PartAppearance, box_iou, extract_patches,
                                    normalize_patches)
-from structpose.proposals import PartProposer, Proposals, read_depth
+from structpose.candidates import Proposals, read_depth
+from structpose.proposals import PartProposer
 
 from test_proposals import one_torch_thread, toy_depth  # noqa: F401 (autouse fixture)
 

@@ -12,8 +12,8 @@ from sklearn.model_selection import KFold
 from sklearn.utils import _safe_indexing
 
 from structpose._torch import fold_batch_norm
-from structpose.proposals import (HeatmapFCN, PartProposer, Proposals, augment, check_proposals,
-                                  gaussian_heatmaps, read_depth)
+from structpose.candidates import Proposals, check_proposals, read_depth
+from structpose.proposals import HeatmapFCN, PartProposer, augment, gaussian_heatmaps
 from structpose.skeleton import K2HGD
 
 SHAPE = (40, 48)
