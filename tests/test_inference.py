@@ -123,6 +123,35 @@ def test_real_valued_data_float64_and_float32():
         np.testing.assert_allclose(scores32, ref_scores, rtol=1e-4, atol=1e-3)
 
 
+@pytest.mark.parametrize("method", ["matrix", "grid"])
+def test_float32_scores_near_the_float32_limit_are_exact(method):
+    # Three unaries of 1e38-3e38 sum past float32's 3.4e38: in float32 every
+    # configuration scored inf and the DP returned the first tie.
+    rng = np.random.default_rng(0)
+    skel = Skeleton(["a", "b", "c"], [-1, 0, 0])
+    pos = np.zeros((20, 3, 2, 2, 3), np.float32)
+    pos[..., 0], pos[..., 1] = np.arange(2)[None, :], np.arange(2)[:, None]
+    pos = pos.reshape(20, 3, 4, 3)
+    unary = (rng.uniform(1, 3, (20, 3, 4)) * 1e38).astype(np.float32)
+    W = np.tile(np.float32([0, 1, 0, 1, 0, 1]), (2, 1))
+    ref_configs, ref_scores = brute_force_max_sum(unary.astype(float), pos.astype(float),
+                                                  W.astype(float), skel)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)       # no overflow on the way
+        configs, scores = tree_max_sum(unary, pos, W, skel, method=method)
+    np.testing.assert_array_equal(configs, ref_configs)
+    assert np.isfinite(scores).all()
+    np.testing.assert_allclose(scores, ref_scores, rtol=1e-12)
+
+
+def test_scores_that_overflow_float64_are_refused():
+    skel = Skeleton(["a", "b"], [-1, 0])
+    with pytest.raises(ValueError, match="unary, positions and deformation are too large"):
+        tree_max_sum(np.full((1, 2, 2), 1e308), np.zeros((1, 2, 2, 3)), np.zeros(6), skel)
+    with pytest.raises(ValueError, match="too large"):
+        tree_max_sum(np.zeros((1, 2, 2)), np.full((1, 2, 2, 3), 1e200), np.ones(6), skel)
+
+
 def test_chunking_and_shared_deformation_row():
     rng = np.random.default_rng(3)
     unary, pos, W, skel = random_problem(rng, 5, 2, 2, B=7, integer=False)

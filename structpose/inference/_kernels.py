@@ -19,7 +19,7 @@ import numba
 import numpy as np
 
 __all__ = ["kernel_array", "part_table", "transform_lines", "depth_groups", "grid_messages",
-           "matrix_messages", "backtrack"]
+           "matrix_messages", "pair_expectations", "backtrack"]
 
 # error_model="numpy": a float division by zero gives inf/NaN as in NumPy
 # (equal slopes after underflow) instead of raising, and keeps loops
@@ -395,14 +395,37 @@ def _running_max(base, gain, h, xd, best):
         i += 1
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+def _running_log_sum(base, gain, h, xd, best, acc):
+    """``best[j] += log sum_i exp(base[i] + gain[:, i] . xd[:, j] - best[j])`` for i < h.
+
+    ``best`` holds the running max of the same scores (:func:`_running_max`),
+    so every exponent is <= 0 and the sum >= 1 up to rounding: no overflow
+    and no ``log(0)`` whatever the magnitude of the scores. The scores are
+    rounded as in :func:`_running_max` (same fused multiply-adds).
+    ``acc`` is (n_dst,) scratch.
+    """
+    x0, x1, x2 = xd[0], xd[1], xd[2]
+    n_dst = best.shape[0]
+    for j in range(n_dst):
+        acc[j] = 0.0
+    for i in range(h):
+        c, a, b, e = base[i], gain[0, i], gain[1, i], gain[2, i]
+        for j in range(n_dst):
+            acc[j] += np.exp(c + a * x0[j] + b * x1[j] + e * x2[j] - best[j])
+    for j in range(n_dst):
+        best[j] += np.log(acc[j])
+
+
 @_jit
-def matrix_messages(values, positions, src, dst, coef):
-    """Max-sum messages between candidate sets by the quadratic expansion.
+def matrix_messages(values, positions, src, dst, coef, log_sum):
+    """Max-sum or sum-product messages between candidate sets by the quadratic expansion.
 
     ``out[l, j] = max_i values[l, i] - sum_k c_{2k} d_k + c_{2k+1} d_k^2``
     with ``d = positions[src[l], i] - positions[dst[l], j]``, computed as one
     rank-4 score per pair (``w d^2 = w x_s^2 - 2 w x_s x_d + w x_d^2``) and a
-    running max, never an (n, n) matrix.
+    running max, never an (n, n) matrix. With ``log_sum`` the max over ``i``
+    becomes a log-sum-exp (the log semiring), taken relative to that max.
 
     Parameters
     ----------
@@ -413,6 +436,7 @@ def matrix_messages(values, positions, src, dst, coef):
     src, dst : ndarray of shape (L,), intp
         Rows of ``positions`` of the sending and the receiving part.
     coef : ndarray of shape (L, 6)
+    log_sum : bool
 
     Returns
     -------
@@ -426,6 +450,7 @@ def matrix_messages(values, positions, src, dst, coef):
     base = np.empty(n_src, dtype)                     # f - w_l x_s - w_q x_s^2
     xd = np.empty((3, n_dst), dtype)
     best = np.empty(n_dst, dtype)
+    acc = np.empty(n_dst, dtype)
     centre = np.empty(3, dtype)
     for l in range(L):
         src_pos, dst_pos = positions[src[l]], positions[dst[l]]
@@ -458,10 +483,77 @@ def matrix_messages(values, positions, src, dst, coef):
         for j in range(n_dst):
             best[j] = -np.inf
         _running_max(base, gain, h, xd, best)
+        if log_sum:
+            _running_log_sum(base, gain, h, xd, best, acc)
         for j in range(n_dst):
             d0, d1, d2 = xd[0, j], xd[1, j], xd[2, j]
             out[l, j] = best[j] + (d0 * (wl0 - d0 * wq0) + d1 * (wl1 - d1 * wq1)
                                    + d2 * (wl2 - d2 * wq2))
+    return out
+
+
+@_jit
+def pair_expectations(values, column, positions, src, dst, coef):
+    """Expected deformation features under the pairwise probabilities of L edges.
+
+    For line ``l`` with ``d = positions[src[l], i] - positions[dst[l], j]``::
+
+        p[i, j] = exp(values[l, i] + column[l, j] - sum_k c_{2k} d_k + c_{2k+1} d_k^2)
+        out[l] = sum_ij p[i, j] [d_0, d_0^2, d_1, d_1^2, d_2, d_2^2]
+
+    The caller passes log-probabilities split this way (each ``p <= 1``), so
+    the exponentials need no rescaling. ``-inf`` entries contribute 0.
+
+    Parameters
+    ----------
+    values : ndarray of shape (L, n)
+        Log-probability terms of the source candidates.
+    column : ndarray of shape (L, n)
+        Log-probability terms of the destination candidates.
+    positions : ndarray of shape (P, n, 3)
+    src, dst : ndarray of shape (L,), intp
+        Rows of ``positions`` of each line's two parts.
+    coef : ndarray of shape (L, 6)
+
+    Returns
+    -------
+    out : ndarray of shape (L, 6)
+    """
+    L, n_src = values.shape
+    n_dst = column.shape[1]
+    dtype = values.dtype
+    out = np.empty((L, 6), dtype)
+    # Per-target sums (reduced at the end) and target coordinates by axis:
+    # the loop over targets has no carried dependency and vectorises.
+    acc = np.empty((6, n_dst), dtype)
+    xd = np.empty((3, n_dst), dtype)
+    for l in range(L):
+        src_pos, dst_pos = positions[src[l]], positions[dst[l]]
+        c0, c1, c2, c3, c4, c5 = coef[l, 0], coef[l, 1], coef[l, 2], coef[l, 3], coef[l, 4], \
+            coef[l, 5]
+        g = column[l]
+        for j in range(n_dst):
+            for k in range(3):
+                xd[k, j] = dst_pos[j, k]
+        acc[:] = 0.0
+        for i in range(n_src):
+            f = values[l, i]
+            if f == -np.inf:
+                continue
+            s0, s1, s2 = src_pos[i, 0], src_pos[i, 1], src_pos[i, 2]
+            for j in range(n_dst):
+                d0, d1, d2 = s0 - xd[0, j], s1 - xd[1, j], s2 - xd[2, j]
+                p = np.exp(f + g[j] - (d0 * (c0 + d0 * c1) + d1 * (c2 + d1 * c3)
+                                       + d2 * (c4 + d2 * c5)))
+                pd0, pd1, pd2 = p * d0, p * d1, p * d2
+                acc[0, j] += pd0
+                acc[1, j] += pd0 * d0
+                acc[2, j] += pd1
+                acc[3, j] += pd1 * d1
+                acc[4, j] += pd2
+                acc[5, j] += pd2 * d2
+        for k in range(6):
+            out[l, k] = acc[k].sum()
     return out
 
 

@@ -6,7 +6,8 @@ import numpy as np
 
 from ..skeleton import Skeleton
 
-__all__ = ["check_skeleton", "check_tree_inputs", "check_configs", "check_scale"]
+__all__ = ["check_skeleton", "check_tree_inputs", "check_configs", "check_scale",
+           "check_temperature"]
 
 
 def check_skeleton(skeleton):
@@ -41,7 +42,13 @@ def check_tree_inputs(unary, positions, deformation, skeleton):
     -------
     unary : ndarray of shape (B, K, n)
         In the working dtype: float32 when unary and positions are both
-        float32, float64 otherwise.
+        float32 and no score can come near float32's range, float64
+        otherwise (so the DP never sums to inf and picks among ties).
+
+    Raises
+    ------
+    ValueError
+        Also when the scores could overflow even float64.
     positions : ndarray of shape (B, K, n, 3), same dtype
     deformation : ndarray of shape (K - 1, 6), same dtype
     skeleton : Skeleton
@@ -69,15 +76,55 @@ def check_tree_inputs(unary, positions, deformation, skeleton):
         raise ValueError(
             "positions contains NaN or infinite coordinates; give padded candidates any "
             "finite position and a -inf unary")
-    empty = ~np.isfinite(unary).any(axis=2)
+    finite = np.isfinite(unary)
+    empty = ~finite.any(axis=2)
     if empty.any():
         b, k = np.nonzero(empty)
         pairs = list(zip(b.tolist(), k.tolist()))[:10]
         raise ValueError(
             f"unary has an empty candidate set (all -inf) for (image, part) {pairs}; "
             "every part needs at least one finite candidate")
-    deformation = check_deformation(deformation, K, dtype)
-    return unary, positions, deformation, skeleton
+    deformation = check_deformation(deformation, K, np.float64)
+    bound = _score_bound(unary, finite, positions, deformation)
+    if not bound <= _SAFE_MAX[np.float64]:
+        raise ValueError(
+            f"unary, positions and deformation are too large: configuration scores (and the "
+            f"messages summing them) reach about {bound:.3g} and would overflow float64; "
+            "rescale them")
+    if dtype == np.float32 and not bound <= _SAFE_MAX[np.float32]:
+        # float32 sums this large overflow to inf, and the DP would then pick
+        # among tied infinities: compute in float64, which is exact here.
+        dtype = np.dtype(np.float64)
+        unary, positions = unary.astype(dtype), positions.astype(dtype)
+    return unary, positions, deformation.astype(dtype, copy=False), skeleton
+
+
+# Largest score magnitude a working dtype is trusted with: its maximum over a
+# margin that covers the rounding of the messages' quadratic expansion and the
+# loss terms the loss-augmented search adds.
+_SAFE_MAX = {np.float32: float(np.finfo(np.float32).max) / 64,
+             np.float64: float(np.finfo(np.float64).max) / 64}
+
+
+def _score_bound(unary, finite, positions, deformation):
+    """Upper bound (float64) on the magnitude of the numbers the DP computes.
+
+    ``K max|unary|`` plus, per edge, ``|w| . [2M, 4M^2]`` per axis with ``M``
+    the largest absolute coordinate: a bound on every partial configuration
+    score, on the deformation cost and on each term of its quadratic
+    expansion ``w x_c^2 - 2 w x_c x_p + w x_p^2``. The weights and the
+    squared coordinates are themselves computed, so they bound it from below.
+    ``inf`` when a square overflows float64.
+    """
+    K = unary.shape[1]
+    with np.errstate(over="ignore", invalid="ignore"):
+        top = float(np.max(np.abs(unary), where=finite, initial=0.0))
+        M = np.abs(positions).max(axis=(0, 1, 2)).astype(np.float64)     # (3,)
+        W = np.abs(deformation)
+        cost = (W[:, 0::2] * (2 * M) + W[:, 1::2] * (4 * M * M)).sum()
+        # np.max propagates NaN (Python's max would not, depending on order).
+        bound = np.max([K * top + cost, np.max(W, initial=0.0), 4 * M.max() ** 2])
+    return float(np.inf if np.isnan(bound) else bound)
 
 
 def check_deformation(deformation, n_joints, dtype=np.float64):
@@ -122,3 +169,12 @@ def check_scale(scale, n_images, dtype=np.float64):
     if not (np.isfinite(scale).all() and (scale > 0).all()):
         raise ValueError("scale must be finite and > 0")
     return scale
+
+
+def check_temperature(temperature):
+    """The temperature of a sum-product call as a float: a finite number > 0."""
+    if isinstance(temperature, bool) or not isinstance(temperature, numbers.Real):
+        raise TypeError(f"temperature must be a real number, got {temperature!r}")
+    if not (np.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"temperature must be finite and > 0, got {temperature!r}")
+    return float(temperature)

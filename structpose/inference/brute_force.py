@@ -3,13 +3,36 @@
 import itertools
 
 import numpy as np
+from scipy.special import logsumexp
 
-from ._validation import check_tree_inputs
+from ._validation import check_temperature, check_tree_inputs
 from .tree import _score
 
-__all__ = ["brute_force_max_sum"]
+__all__ = ["brute_force_max_sum", "brute_force_log_partition"]
 
 _MAX_CONFIGS = 2 ** 20
+
+
+def _enumerate(unary, positions, deformation, skeleton):
+    """Every configuration and its score.
+
+    Returns
+    -------
+    configs : ndarray of shape (n ** K, K), intp
+        In lexicographic order of ``skeleton.order`` (so a stable sort by
+        score keeps the tie rule).
+    scores : ndarray of shape (B, n ** K)
+    """
+    unary, positions, W, skeleton = check_tree_inputs(unary, positions, deformation, skeleton)
+    B, K, n = unary.shape
+    if n ** K > _MAX_CONFIGS:
+        raise ValueError(f"brute force enumerates n**K = {n}**{K} configurations; "
+                         f"keep it under {_MAX_CONFIGS}")
+    lex = np.array(list(itertools.product(range(n), repeat=K)), np.intp)
+    configs = np.empty_like(lex)
+    configs[:, skeleton.order] = lex
+    scores = _score(unary, positions, W, skeleton, np.broadcast_to(configs, (B,) + configs.shape))
+    return configs, scores
 
 
 def brute_force_max_sum(unary, positions, deformation, skeleton, *, loss_fn=None, k=1):
@@ -34,20 +57,10 @@ def brute_force_max_sum(unary, positions, deformation, skeleton, *, loss_fn=None
     scores : ndarray of shape (B,), or (B, k)
         Score (plus loss) of each, ``-inf`` when fewer finite ones exist.
     """
-    unary, positions, W, skeleton = check_tree_inputs(unary, positions, deformation, skeleton)
-    B, K, n = unary.shape
-    if n ** K > _MAX_CONFIGS:
-        raise ValueError(f"brute force enumerates n**K = {n}**{K} configurations; "
-                         f"keep it under {_MAX_CONFIGS}")
-    order = skeleton.order
-    # Enumerate in lexicographic order of skeleton.order, so a stable sort by
-    # score keeps the tie rule.
-    lex = np.array(list(itertools.product(range(n), repeat=K)), np.intp)
-    all_configs = np.empty_like(lex)
-    all_configs[:, order] = lex
-    tiled = np.broadcast_to(all_configs, (B,) + all_configs.shape)
-    scores = _score(unary, positions, W, skeleton, tiled)
+    all_configs, scores = _enumerate(unary, positions, deformation, skeleton)
+    B, K = scores.shape[0], all_configs.shape[1]
     if loss_fn is not None:
+        tiled = np.broadcast_to(all_configs, (B,) + all_configs.shape)
         scores = scores + np.asarray(loss_fn(tiled), dtype=scores.dtype)
     rank = np.argsort(-scores, axis=1, kind="stable")[:, :k]
     best = all_configs[rank]
@@ -60,3 +73,34 @@ def brute_force_max_sum(unary, positions, deformation, skeleton, *, loss_fn=None
     if k == 1:
         return best[:, 0], best_scores[:, 0]
     return best, best_scores
+
+
+def brute_force_log_partition(unary, positions, deformation, skeleton, *, temperature=1.0,
+                              return_marginals=False):
+    """``T log sum_y exp(score(y) / T)`` (and the marginals) over all ``n ** K`` configurations.
+
+    Parameters
+    ----------
+    unary, positions, deformation, skeleton
+        As in :func:`~structpose.inference.tree_max_sum`.
+    temperature : float, default=1.0
+    return_marginals : bool, default=False
+
+    Returns
+    -------
+    log_partition : ndarray of shape (B,)
+    marginals : ndarray of shape (B, K, n)
+        Only when ``return_marginals``: ``p_T(y_k = i)``.
+    """
+    configs, scores = _enumerate(unary, positions, deformation, skeleton)
+    T = check_temperature(temperature)
+    log_z = logsumexp(scores / T, axis=1)
+    if not return_marginals:
+        return T * log_z
+    prob = np.exp(scores / T - log_z[:, None])                   # (B, n ** K)
+    B, K, n = np.shape(unary)
+    marginals = np.zeros((B, K, n), prob.dtype)
+    for k in range(K):
+        for i in range(n):
+            marginals[:, k, i] = prob[:, configs[:, k] == i].sum(axis=1)
+    return T * log_z, marginals

@@ -28,6 +28,14 @@ candidate pair plus row/column terms, maximised on the fly by a compiled
 kernel, never a ``(B, n, n, 3)`` difference tensor or an (n x n) matrix.
 ``method="grid"`` uses separable generalized distance transforms in (u, v)
 with depth handled exactly (see :mod:`structpose.inference.grid`).
+
+Semirings
+---------
+The same passes run in the max-sum semiring (``semiring="max"``: best
+scores, max-marginals, the MAP) or in the log semiring (``semiring="log"``:
+``max`` becomes log-sum-exp, giving the log-partition function and the
+marginals, see :mod:`structpose.inference.sum_product`). Only the matrix
+messages have a log-semiring form; the distance transform is max-only.
 """
 
 import numpy as np
@@ -100,8 +108,8 @@ def _score(unary, positions, W, skeleton, configs):
     return total.reshape((B,) + extra)
 
 
-def matrix_message(values, positions, src, dst, w, sign):
-    """Max-sum messages between candidate sets by the quadratic expansion.
+def matrix_message(values, positions, src, dst, w, sign, log_sum=False):
+    """Max-sum (or log-semiring) messages between candidate sets by the quadratic expansion.
 
     Parameters
     ----------
@@ -117,11 +125,14 @@ def matrix_message(values, positions, src, dst, w, sign):
     sign : {+1, -1}
         ``+1`` when the source is the child (``d = src - dst``), ``-1`` when
         it is the parent (``d = dst - src``).
+    log_sum : bool, default=False
+        Log-sum-exp over ``i`` instead of the max.
 
     Returns
     -------
     message : ndarray of shape (L, n)
-        ``max_i values[i] - w . psi(d(i, j))``, in the dtype of ``values``.
+        ``max_i values[i] - w . psi(d(i, j))`` (``log sum_i exp(...)`` with
+        ``log_sum``), in the dtype of ``values``.
     """
     dtype = values.dtype
     # The kernel takes d = src - dst: the sign goes into the linear weights
@@ -129,7 +140,8 @@ def matrix_message(values, positions, src, dst, w, sign):
     coef = kernel_array(np.broadcast_to(w * np.array([sign, 1, sign, 1, sign, 1]),
                                         (values.shape[0], 6)), dtype)
     return matrix_messages(kernel_array(values), kernel_array(positions, dtype),
-                           kernel_array(src, np.intp), kernel_array(dst, np.intp), coef)
+                           kernel_array(src, np.intp), kernel_array(dst, np.intp), coef,
+                           log_sum)
 
 
 class TreeProblem:
@@ -147,12 +159,17 @@ class TreeProblem:
         Required for ``method="grid"``.
     chunk_size : int or None
         Images per chunk of message computation.
+    semiring : {"max", "log"}, default="max"
+        ``"log"`` needs ``method="matrix"`` (see the module's Semirings).
     """
 
     def __init__(self, unary, positions, W, skeleton, method="matrix", grid=None,
-                 chunk_size=None):
+                 chunk_size=None, semiring="max"):
+        if semiring not in ("max", "log") or (semiring == "log" and method != "matrix"):
+            raise ValueError(f"semiring must be 'max', or 'log' with method='matrix'; got "
+                             f"semiring={semiring!r} with method={method!r}")
         self.unary, self.positions, self.W, self.skeleton = unary, positions, W, skeleton
-        self.method, self.grid = method, grid
+        self.method, self.grid, self.semiring = method, grid, semiring
         B, K, n = unary.shape
         depth = np.zeros(K, np.intp)
         for k in skeleton.order[1:]:
@@ -176,7 +193,7 @@ class TreeProblem:
         grid = None if self.grid is None else self.grid.take(rows)
         return TreeProblem(self.unary[rows] if unary is None else unary, self.positions[rows],
                            self.W, self.skeleton, method=self.method, grid=grid,
-                           chunk_size=self.chunk_size)
+                           chunk_size=self.chunk_size, semiring=self.semiring)
 
     def _chunks(self):
         B = self.unary.shape[0]
@@ -205,7 +222,8 @@ class TreeProblem:
         else:
             width = self._positions.shape[1]
             out = matrix_message(values, self._positions.reshape(-1, n, 3),
-                                 self._rows(sl, src, width), self._rows(sl, dst, width), w, sign)
+                                 self._rows(sl, src, width), self._rows(sl, dst, width), w, sign,
+                                 self.semiring == "log")
         return out.reshape(C, len(edges), n)
 
     def upward(self):
@@ -215,7 +233,8 @@ class TreeProblem:
         -------
         belief : ndarray of shape (B, K, n)
             Unary plus all messages from the part's children: the best score
-            of the part's subtree given its candidate.
+            of the part's subtree given its candidate (in the log semiring,
+            the log-sum-exp of the subtree's scores).
         messages : ndarray of shape (B, K - 1, n)
             ``messages[:, e]`` is edge ``e``'s message to its parent, over the
             parent's candidates.
@@ -235,7 +254,14 @@ class TreeProblem:
         return belief, messages
 
     def downward(self, belief, messages):
-        """Root-to-leaves pass; returns the max-marginals of shape (B, K, n)."""
+        """Root-to-leaves pass; returns the max-marginals of shape (B, K, n).
+
+        In the log semiring: ``log sum exp`` of the scores of the
+        configurations with ``y_k = i``, the unnormalised log-marginals.
+        Removing a child's message from its parent's belief is a subtraction
+        in both semirings (the messages are finite: every part has a finite
+        candidate).
+        """
         down = np.zeros_like(belief)
         child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
         for sl in self._chunks():
