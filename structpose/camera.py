@@ -1,10 +1,14 @@
 """Pinhole depth camera: pixel + depth <-> camera-frame 3D points."""
 
+import numbers
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["DepthCamera", "KINECT_V2", "KINECT_V2_HALF", "ITOP_CAMERA"]
+__all__ = ["DepthCamera", "KINECT_V2", "KINECT_V2_HALF", "ITOP_CAMERA", "MODEL_UNIT"]
+
+MODEL_UNIT = 0.1
+"""Metres per unit of the structured model's coordinate frame (decimetres)."""
 
 
 @dataclass(frozen=True)
@@ -33,12 +37,20 @@ class DepthCamera:
     height: int
 
     def __post_init__(self):
-        for field in ("fx", "fy"):
-            if not getattr(self, field) > 0:
-                raise ValueError(f"{field} must be positive, got {getattr(self, field)}")
+        for field in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, field)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                raise TypeError(f"{field} must be a number (pixels), got {value!r}")
+            if not np.isfinite(value):
+                raise ValueError(f"{field} must be finite, got {value}")
+            if field in ("fx", "fy") and not value > 0:
+                raise ValueError(f"{field} must be positive, got {value}")
         for field in ("width", "height"):
             value = getattr(self, field)
-            if int(value) != value or value <= 0:
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                raise TypeError(f"{field} must be a positive integer (pixels), got {value!r}")
+            # Integral floats (e.g. 212.0 from arithmetic) are accepted as sizes.
+            if not np.isfinite(value) or int(value) != value or value <= 0:
                 raise ValueError(f"{field} must be a positive integer, got {value}")
 
     @property
@@ -94,6 +106,54 @@ class DepthCamera:
                        cx=self.cx * factor, cy=self.cy * factor,
                        width=int(round(self.width * factor)),
                        height=int(round(self.height * factor)))
+
+    def to_model_frame(self, uvz, person_depth):
+        """Pixels with depth in the structured model's frame, in :data:`MODEL_UNIT`.
+
+        One set of deformation weights must serve people near and far from
+        the camera, so the structured model works in a metric frame: with
+        ``z_ref`` the person's depth, ``x = (u - cx) z_ref / fx``,
+        ``y = (v - cy) z_ref / fy`` and ``z = depth``, all divided by
+        :data:`MODEL_UNIT` so that the QP sees features of order one. The
+        lateral scale is one number per image, so a regular pixel grid of
+        candidates stays a regular grid (the inference engine's
+        distance-transform path applies) and ``z`` stays exact.
+
+        Parameters
+        ----------
+        uvz : array-like of shape (n_samples, ..., 3)
+            ``(u, v, depth)``: pixels and metres.
+        person_depth : array-like of shape (n_samples,)
+            ``z_ref`` of each image, metres.
+
+        Returns
+        -------
+        xyz : ndarray of shape (n_samples, ..., 3)
+            Model-frame coordinates (decimetres).
+        """
+        uvz = _check_points(uvz, "uvz")
+        z_ref = np.asarray(person_depth, dtype=float).reshape((-1,) + (1,) * (uvz.ndim - 2))
+        out = np.empty(uvz.shape)
+        out[..., 0] = (uvz[..., 0] - self.cx) * z_ref / self.fx
+        out[..., 1] = (uvz[..., 1] - self.cy) * z_ref / self.fy
+        out[..., 2] = uvz[..., 2]
+        return out / MODEL_UNIT
+
+    def model_pixel_size(self, person_depth):
+        """Model-frame size of one pixel, ``(x, y)``, at the person's depth.
+
+        Parameters
+        ----------
+        person_depth : float
+            Metres.
+
+        Returns
+        -------
+        size : tuple of float
+            Model units (:data:`MODEL_UNIT`) per pixel along ``u`` and ``v``.
+        """
+        scale = float(person_depth) / MODEL_UNIT
+        return scale / self.fx, scale / self.fy
 
 
 def _check_points(points, name):

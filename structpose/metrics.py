@@ -17,10 +17,10 @@ Conventions
 import numpy as np
 from sklearn.metrics import make_scorer
 
-from .skeleton import K2HGD
+from .skeleton import K2HGD, Skeleton
 from .utils.validation import check_consistent_samples, check_joints
 
-__all__ = ["PAPER_THRESHOLDS", "pdj_score", "pdj_curve", "average_pdj_score",
+__all__ = ["PAPER_THRESHOLDS", "pdj_score", "pdj_curve", "average_pdj_score", "normalised_errors",
            "mean_joint_error", "map_at_distance", "make_pdj_scorer", "pdj_scorer",
            "average_pdj_scorer", "neg_mean_joint_error_scorer"]
 
@@ -33,6 +33,10 @@ def _check_pair(y_true, y_pred, skeleton, n_dims=(2, 3)):
     y_true = check_joints(y_true, n_joints, "y_true", n_dims=n_dims)
     y_pred = check_joints(y_pred, n_joints, "y_pred", n_dims=n_dims)
     check_consistent_samples(y_true=y_true, y_pred=y_pred)
+    if y_true.shape[0] == 0:
+        # A mean over no poses is NaN, which would pass as a score.
+        raise ValueError("y_true and y_pred hold no samples (shape "
+                         f"{y_true.shape}); a metric over 0 poses is undefined")
     if y_true.shape[1] != y_pred.shape[1]:
         raise ValueError(
             f"y_true and y_pred must have the same number of joints, got "
@@ -42,19 +46,34 @@ def _check_pair(y_true, y_pred, skeleton, n_dims=(2, 3)):
 
 def _normalised_errors(y_true, y_pred, skeleton, torso):
     """Pixel errors divided by the ground-truth torso diameter, (n_samples, n_joints)."""
+    if not isinstance(skeleton, Skeleton):
+        raise TypeError(f"skeleton must be a Skeleton, got {type(skeleton).__name__}")
     y_true, y_pred = _check_pair(y_true, y_pred, skeleton)
-    diameter = skeleton.torso_diameter(y_true[..., :2], torso)
+    # The skeleton refuses empty torso groups, so the diameter is never NaN.
+    with np.errstate(over="ignore", invalid="ignore"):
+        diameter = skeleton.torso_diameter(y_true[..., :2], torso)
     degenerate = np.flatnonzero(~(diameter > 0))
     if degenerate.size:
+        group_a, group_b = skeleton.torso_joints(torso)
         raise ValueError(
-            f"y_true has a zero torso diameter in samples {degenerate[:10].tolist()}; "
-            "PDJ is undefined for them")
-    errors = np.linalg.norm(y_true[..., :2] - y_pred[..., :2], axis=-1)
+            f"y_true has a zero torso diameter in {degenerate.size} sample(s) "
+            f"{degenerate[:10].tolist()}{' ...' if degenerate.size > 10 else ''}: the mean "
+            f"of {list(group_a)} and the mean of {list(group_b)} coincide, so PDJ (errors "
+            "relative to the diameter) is undefined for them; drop those samples or pick "
+            "another torso=")
+    with np.errstate(over="ignore", invalid="ignore"):
+        errors = np.linalg.norm(y_true[..., :2] - y_pred[..., :2], axis=-1)
+    if not (np.isfinite(errors).all() and np.isfinite(diameter).all()):
+        raise ValueError("y_true and y_pred are too large: their distances overflow float64 "
+                         "(joints are (u, v) pixels)")
     return errors / diameter[:, None]
 
 
 def _check_thresholds(thresholds):
-    thresholds = np.atleast_1d(np.asarray(thresholds, dtype=float))
+    try:
+        thresholds = np.atleast_1d(np.asarray(thresholds, dtype=float))
+    except (TypeError, ValueError):
+        raise TypeError(f"thresholds must be non-negative numbers, got {thresholds!r}") from None
     if thresholds.ndim != 1 or thresholds.size == 0 or not np.all(thresholds >= 0):
         raise ValueError(f"thresholds must be non-negative numbers, got {thresholds}")
     return thresholds
@@ -230,3 +249,23 @@ average_pdj_scorer = make_pdj_scorer("average")
 
 neg_mean_joint_error_scorer = make_scorer(mean_joint_error, greater_is_better=False)
 """Negated mean pixel error (greater is better, as scikit-learn scorers require)."""
+
+
+def normalised_errors(y_true, y_pred, *, skeleton=K2HGD, torso=None):
+    """Image-plane error of every joint in torso diameters (what PDJ thresholds).
+
+    Parameters
+    ----------
+    y_true, y_pred : array-like of shape (n_samples, n_joints, 2 or 3)
+        ``(u, v[, depth])``; pixels.
+    skeleton : Skeleton, default=K2HGD
+    torso : see :func:`pdj_curve`
+
+    Returns
+    -------
+    errors : ndarray of shape (n_samples, n_joints)
+        ``||(u, v)_pred - (u, v)_true|| / torso_diameter(y_true)``; a joint
+        with an error above 0.2 is a *gross error* (it fails every PDJ
+        threshold of the paper).
+    """
+    return _normalised_errors(y_true, y_pred, skeleton, torso)

@@ -54,10 +54,13 @@ class Skeleton:
     ------
     ValueError
         If the parents do not form a single tree over all joints, names repeat,
-        or a flip pair or torso group names an unknown joint.
+        a flip pair or torso group names an unknown joint, a joint is in two
+        flip pairs or paired with itself, or a torso group is empty.
     """
 
     def __init__(self, names, parents, *, flip_pairs=(), torso=None, name=None):
+        if isinstance(names, (str, bytes)) or not hasattr(names, "__iter__"):
+            raise TypeError(f"names must be a sequence of joint names, got {names!r}")
         names = tuple(str(n) for n in names)
         if len(set(names)) != len(names):
             raise ValueError(f"names must be unique, got {names}")
@@ -73,7 +76,7 @@ class Skeleton:
                 f"parents must have length n_joints={len(names)}, got {parents.shape[0]}")
         n = len(names)
         if n == 0:
-            raise ValueError("a skeleton needs at least one joint")
+            raise ValueError("names and parents must describe at least one joint, got none")
         out_of_range = (parents < -1) | (parents >= n)
         if out_of_range.any():
             raise ValueError(
@@ -97,23 +100,44 @@ class Skeleton:
                 "or do not reach the root")
         children = self._order[1:][::-1]
         self._edges = np.stack([children, self._parents[children]], axis=1)
-        self._flip_pairs = tuple(
-            (self._resolve(a, "flip_pairs"), self._resolve(b, "flip_pairs"))
-            for a, b in flip_pairs)
+        self._flip_pairs = self._check_flip_pairs(flip_pairs)
         perm = np.arange(n)
         for a, b in self._flip_pairs:
             perm[a], perm[b] = b, a
         self._flip_permutation = perm
         self._torso = {}
         for key, groups in (torso or {}).items():
-            if len(groups) != 2:
-                raise ValueError(
-                    f"torso[{key!r}] must be two groups of joint names, got {groups!r}")
-            self._torso[str(key)] = tuple(
-                tuple(self._resolve(j, f"torso[{key!r}]") for j in group)
-                for group in groups)
+            self._torso[str(key)] = self._check_torso_groups(groups, f"torso[{key!r}]")
         for arr in (self._order, self._edges, self._flip_permutation):
             arr.flags.writeable = False
+
+    def _check_flip_pairs(self, flip_pairs):
+        """Flip pairs as index pairs; each joint in at most one pair, never with itself.
+
+        Overlapping pairs would make the flip permutation depend on the order
+        of the pairs and not be an involution (flipping twice must restore
+        the labels).
+        """
+        if isinstance(flip_pairs, (str, bytes)) or not hasattr(flip_pairs, "__iter__"):
+            raise TypeError(f"flip_pairs must be a sequence of (joint, joint) pairs, "
+                            f"got {flip_pairs!r}")
+        pairs, owner = [], {}
+        for pair in flip_pairs:
+            if isinstance(pair, (str, bytes)) or not hasattr(pair, "__len__") or len(pair) != 2:
+                raise ValueError(
+                    f"flip_pairs must hold (joint, joint) pairs, got {pair!r}")
+            a, b = (self._resolve(j, "flip_pairs") for j in pair)
+            if a == b:
+                raise ValueError(
+                    f"flip_pairs: {pair!r} pairs joint {self._names[a]!r} with itself")
+            for k in (a, b):
+                if k in owner:
+                    raise ValueError(
+                        f"flip_pairs: joint {self._names[k]!r} appears in two pairs, "
+                        f"{owner[k]!r} and {pair!r}; each joint may be in at most one pair")
+                owner[k] = pair
+            pairs.append((a, b))
+        return tuple(pairs)
 
     def _resolve(self, joint, where):
         if isinstance(joint, (int, np.integer)):
@@ -208,6 +232,10 @@ class Skeleton:
         b = joints[..., list(group_b), :].mean(axis=-2)
         return np.linalg.norm(a - b, axis=-1)
 
+    def torso_joints(self, convention=None):
+        """The two joint-name groups of a torso convention (as in :meth:`torso_diameter`)."""
+        return tuple(tuple(self._names[j] for j in g) for g in self._torso_groups(convention))
+
     def _torso_groups(self, convention):
         if convention is None:
             if not self._torso:
@@ -220,10 +248,27 @@ class Skeleton:
                     f"unknown torso convention {convention!r}; "
                     f"{self!r} defines {sorted(self._torso)}")
             return self._torso[convention]
-        if len(convention) != 2:
+        return self._check_torso_groups(convention, "torso")
+
+    def _check_torso_groups(self, groups, where):
+        """Two non-empty groups of joint indices (an empty group has no mean position)."""
+        if isinstance(groups, (str, bytes)) or not hasattr(groups, "__len__") or len(groups) != 2:
             raise ValueError(
-                f"torso must be a convention name or two groups of joints, got {convention!r}")
-        return tuple(tuple(self._resolve(j, "torso") for j in group) for group in convention)
+                f"{where} must be {'a convention name or ' if where == 'torso' else ''}"
+                f"two groups of joint names, got {groups!r}")
+        resolved = []
+        for group in groups:
+            if isinstance(group, (str, bytes)) or not hasattr(group, "__iter__"):
+                raise ValueError(
+                    f"{where}: each group must be a sequence of joint names, got {group!r}"
+                    + (f" (use ({group!r},) for one joint)" if isinstance(group, str) else ""))
+            group = tuple(self._resolve(j, where) for j in group)
+            if not group:
+                raise ValueError(
+                    f"{where}: a torso group has no joints ({groups!r}); the torso diameter "
+                    "is the distance between the mean positions of two non-empty groups")
+            resolved.append(group)
+        return tuple(resolved)
 
     # -- value semantics -------------------------------------------------------
     def _key(self):

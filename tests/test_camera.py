@@ -34,6 +34,29 @@ def test_bad_input():
         DepthCamera(1, 1, 0, 0, 10.5, 10)
 
 
+GOOD = dict(fx=100.0, fy=100.0, cx=50.0, cy=40.0, width=100, height=80)
+
+
+@pytest.mark.parametrize("field, value, error", [
+    ("cx", float("nan"), ValueError), ("cy", float("inf"), ValueError),
+    ("fx", float("inf"), ValueError), ("fy", float("nan"), ValueError),
+    ("fx", -1.0, ValueError), ("fy", 0, ValueError),
+    ("fx", "100", TypeError), ("cx", None, TypeError), ("fy", True, TypeError),
+    ("width", 0, ValueError), ("height", -3, ValueError), ("width", 10.5, ValueError),
+    ("height", float("inf"), ValueError), ("width", float("nan"), ValueError),
+    ("width", "100", TypeError), ("height", True, TypeError), ("width", None, TypeError),
+])
+def test_invalid_intrinsics_name_the_argument(field, value, error):
+    with pytest.raises(error, match=rf"^{field} must be"):
+        DepthCamera(**{**GOOD, field: value})
+
+
+def test_integral_float_sizes_and_numpy_numbers_are_accepted():
+    cam = DepthCamera(fx=np.float32(100), fy=np.int64(100), cx=0, cy=0, width=100.0,
+                      height=np.int32(80))
+    assert cam.image_shape == (80, 100)
+
+
 def test_itop_preset_matches_the_dataset_projection():
     from structpose.camera import ITOP_CAMERA
 

@@ -64,7 +64,10 @@ def test_k2hpd_reads_channel0_and_maps_file_columns_to_k2hgd(k2hpd):
     root, names, images, coords = k2hpd
     X, y, info = load_k2hpd(root, return_info=True, verbose=1)
     assert X.dtype == np.float32 and X.shape == (3, H, W)
-    check_depth_images(X), check_joints(y, K2HGD.n_joints)   # what estimators accept
+    check_joints(y, K2HGD.n_joints)
+    # Levels are not metres: estimators refuse them and say how to convert them.
+    with pytest.raises(ValueError, match="X looks like 8-bit depth levels.*depth_scale"):
+        check_depth_images(X)
     assert y.dtype == np.float64 and y.shape == (3, 19, 3)
     np.testing.assert_array_equal(X, np.stack([im[..., 0] for im in images]))
     assert info["names"] == names
@@ -171,10 +174,32 @@ def test_k2hpd_grey_png_is_accepted(tmp_path):
     np.testing.assert_array_equal(load_k2hpd(tmp_path)[0][0], image)
 
 
+def test_k2hpd_depth_scale_gives_metres_the_estimators_accept(k2hpd):
+    root, _, images, _ = k2hpd
+    levels, y_levels = load_k2hpd(root)
+    X, y = load_k2hpd(root, depth_scale=4.5 / 255)
+    check_depth_images(X), check_joints(y, K2HGD.n_joints)   # what estimators accept
+    np.testing.assert_allclose(X, levels * np.float32(4.5 / 255))
+    np.testing.assert_allclose(y[..., 2], y_levels[..., 2] * 4.5 / 255)
+    np.testing.assert_array_equal(y[..., :2], y_levels[..., :2])   # pixels are not scaled
+
+
+def test_k2hpd_depth_scale_that_is_not_metric_is_refused(k2hpd):
+    with pytest.raises(ValueError, match=r"depth_scale=1\b.*looks like 8-bit depth levels"):
+        load_k2hpd(k2hpd[0], depth_scale=1)
+    with pytest.raises(ValueError, match="depth_scale must be > 0"):
+        load_k2hpd(k2hpd[0], depth_scale=0)
+
+
 # -- K2HPD errors ---------------------------------------------------------------
 def test_k2hpd_missing_root(tmp_path):
     with pytest.raises(FileNotFoundError, match="nowhere"):
         load_k2hpd(tmp_path / "nowhere")
+
+
+def test_k2hpd_root_that_is_a_file_says_so(k2hpd):
+    with pytest.raises(NotADirectoryError, match="is a file, not a folder"):
+        load_k2hpd(k2hpd[0] / "train_annos.txt")
 
 
 def test_k2hpd_missing_annotation_file(k2hpd):
@@ -363,6 +388,47 @@ def test_itop_prefix_drops_invalid_frames_and_casts_float16(itop):
     assert y.dtype == np.float64 and y.shape == (3, ITOP.n_joints, 3)
     np.testing.assert_array_equal(y[..., :2], a["image_coordinates"][valid])
     np.testing.assert_array_equal(y[..., 2], a["real_world_coordinates"][valid, :, 2])
+
+
+def millimetre_itop(tmp_path):
+    a = itop_arrays()
+    a["depth"] = (a["depth"].astype(np.float32) * 1000).astype(np.float32)
+    a["real_world_coordinates"] = a["real_world_coordinates"] * 1000
+    prefix = tmp_path / "ITOP_side_train"
+    write_itop(prefix, a)
+    return prefix, a
+
+
+def test_itop_millimetre_files_are_refused_and_depth_scale_converts_them(tmp_path):
+    prefix, a = millimetre_itop(tmp_path)
+    with pytest.raises(ValueError, match=r"ITOP depth .* looks like millimetres \(median valid "
+                                         r"depth \d+\).*depth_scale=0\.001"):
+        load_itop(prefix)
+    X, y, info = load_itop(prefix, depth_scale=0.001, return_info=True)
+    check_depth_images(X), check_joints(y, ITOP.n_joints)
+    valid = [0, 2, 3]
+    np.testing.assert_allclose(X, a["depth"][valid] * np.float32(0.001))
+    np.testing.assert_allclose(y[..., 2], a["real_world_coordinates"][valid, :, 2] * 0.001,
+                               rtol=1e-6)
+    np.testing.assert_array_equal(y[..., :2], a["image_coordinates"][valid])
+    np.testing.assert_allclose(info["world_joints"], a["real_world_coordinates"][valid] * 0.001,
+                               rtol=1e-6)
+
+
+def test_itop_millimetre_labels_with_metric_depth_are_refused(tmp_path):
+    a = itop_arrays()
+    a["real_world_coordinates"] = a["real_world_coordinates"] * 1000
+    prefix = tmp_path / "ITOP_side_train"
+    write_itop(prefix, a)
+    with pytest.raises(ValueError, match="ITOP labels .*: labels look like millimetres"):
+        load_itop(prefix, coordinates="world")
+
+
+def test_itop_bad_depth_scale(itop):
+    with pytest.raises(ValueError, match="depth_scale must be > 0"):
+        load_itop(itop[0], depth_scale=-1.0)
+    with pytest.raises(TypeError, match="depth_scale must be a number"):
+        load_itop(itop[0], depth_scale="0.001")
 
 
 def test_itop_all_frames_with_info(itop):

@@ -89,6 +89,40 @@ def test_bad_input_is_named():
         map_at_distance(y, y, valid=np.ones(3, bool))
 
 
+@pytest.mark.parametrize("metric", [pdj_score, average_pdj_score, mean_joint_error,
+                                    map_at_distance, lambda a, b: pdj_curve(a, b)])
+def test_metrics_of_no_samples_raise_instead_of_nan(metric):
+    empty = np.zeros((0, 19, 3))
+    with pytest.raises(ValueError, match="no samples"):
+        metric(empty, empty)
+
+
+def test_empty_torso_group_raises_instead_of_nan():
+    y = _pose()[None]
+    with pytest.raises(ValueError, match="torso: a torso group has no joints"):
+        pdj_score(y, y, torso=((), ("Neck",)))
+
+
+def test_zero_torso_diameter_names_the_samples_and_the_joints():
+    y = np.repeat(_pose()[None], 3, axis=0)
+    y[1, K2HGD.index("Neck"), :2] = y[1, K2HGD.index("RightHip"), :2] = [7.0, 7.0]
+    y[1, K2HGD.index("LeftHip"), :2] = [7.0, 7.0]
+    expected = (r"zero torso diameter in 1 sample\(s\) \[1\]: the mean of \['Neck'\] and the "
+                r"mean of \['RightHip', 'LeftHip'\]")
+    with pytest.raises(ValueError, match=expected):
+        pdj_score(y, y)
+    # The other convention is defined for that sample.
+    assert pdj_score(y, y, torso="shoulder-hip") == 1.0
+
+
+def test_threshold_and_skeleton_types_are_named():
+    y = _pose()[None]
+    with pytest.raises(TypeError, match="thresholds"):
+        pdj_curve(y, y, ["a"])
+    with pytest.raises(TypeError, match="skeleton must be a Skeleton"):
+        pdj_score(y, y, skeleton=None)
+
+
 class _ShiftedPose(BaseEstimator):
     """Predicts the training mean pose shifted by ``shift`` pixels."""
 

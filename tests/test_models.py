@@ -182,6 +182,15 @@ def test_bad_labels_raise(Y, match):
         PictorialStructure(TINY).initialize(X, Y)
 
 
+@pytest.mark.parametrize("method", ["dt", None, ["grid"]])
+def test_bad_method_is_refused_at_initialize_naming_inference(method):
+    # Today it surfaced from the first DP call, deep in a solver, as "method
+    # must be ..." although the estimators' users passed inference=.
+    X, Y = _tiny_problem(0)
+    with pytest.raises(ValueError, match=r"method \(inference= of the estimators\) must be"):
+        PictorialStructure(TINY, method=method).initialize(X, Y)
+
+
 def test_bad_inputs_raise():
     X, Y = _tiny_problem(0)
     model = PictorialStructure(TINY)

@@ -91,6 +91,36 @@ def test_unknown_names_are_refused():
         K2HGD.torso_diameter(np.zeros((19, 2)), "nope")
 
 
+@pytest.mark.parametrize("flip_pairs, message", [
+    ([("a", "b"), ("b", "c")], "joint 'b' appears in two pairs"),    # gave [1, 2, 1]
+    ([("a", "b"), ("b", "a")], "appears in two pairs"),
+    ([("b", "b")], "with itself"),
+    ([("a", "z")], "unknown joint 'z'"),
+    ([(0, 3)], "out of range"),
+    ([("a",)], "pairs"),
+])
+def test_overlapping_or_invalid_flip_pairs_are_refused(flip_pairs, message):
+    with pytest.raises(ValueError, match=message) as info:
+        Skeleton(["a", "b", "c"], [-1, 0, 0], flip_pairs=flip_pairs)
+    assert "flip_pairs" in str(info.value)
+
+
+def test_flip_permutation_is_an_involution():
+    skeleton = Skeleton(["a", "b", "c", "d"], [-1, 0, 0, 1], flip_pairs=[("b", "c"), (0, 3)])
+    np.testing.assert_array_equal(skeleton.flip_permutation, [3, 2, 1, 0])
+
+
+@pytest.mark.parametrize("torso", [{"t": ((), ("a",))}, {"t": (("a",), [])}, {"t": ("a", ("b",))}])
+def test_empty_or_malformed_torso_groups_are_refused(torso):
+    with pytest.raises(ValueError, match=r"torso\['t'\]"):
+        Skeleton(["a", "b"], [-1, 0], torso=torso)
+
+
+def test_empty_explicit_torso_group_is_refused_not_nan():
+    with pytest.raises(ValueError, match="torso: a torso group has no joints"):
+        K2HGD.torso_diameter(np.zeros((1, 19, 2)), ((), ("Neck",)))
+
+
 def test_value_semantics():
     assert pickle.loads(pickle.dumps(K2HGD)) == K2HGD
     assert hash(pickle.loads(pickle.dumps(ITOP))) == hash(ITOP)

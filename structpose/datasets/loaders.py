@@ -20,6 +20,12 @@ ITOP       metres (float16 on disk)         Z of ``real_world_coordinates``,
                                             metres
 =========  ===============================  ==================================
 
+``depth_scale=`` (metres per stored unit) converts both to metres: K2HPD's
+default ``None`` keeps the non-metric levels (estimators refuse them), ITOP's
+default is 1. Scaled data must look metric (median valid depth 0.3-10 m,
+:func:`~structpose.utils.validation.check_depth_images`), else a ValueError
+says what the units look like.
+
 The readers need the ``io`` extra (Pillow for K2HPD, h5py for ITOP):
 ``pip install 'structpose[io]'``. They are imported only when a loader runs.
 """
@@ -35,7 +41,7 @@ from scipy.ndimage import distance_transform_edt
 
 from ..skeleton import ITOP, K2HGD
 from ..utils.progress import progress
-from ..utils.validation import check_positive
+from ..utils.validation import check_depth_images, check_joints_against_images, check_positive
 
 __all__ = ["load_k2hpd", "load_itop", "K2HPD_FILE_ORDER"]
 
@@ -69,7 +75,7 @@ _ITOP_BLOCK = 128
 
 # -- K2HPD ----------------------------------------------------------------------
 def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=None,
-               max_samples=None, return_info=False, verbose=0):
+               max_samples=None, depth_scale=None, return_info=False, verbose=0):
     """Load the Kinect2 Human Pose Dataset (K2HPD) from its released layout.
 
     Expected layout::
@@ -99,6 +105,15 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
         this order; repeats allowed). Exclusive with ``max_samples``.
     max_samples : int, default=None
         Load only the first ``max_samples`` samples.
+    depth_scale : float, default=None
+        Metres per stored 8-bit level. ``None`` returns the levels as stored
+        (the format's unit, **not metric**: estimators refuse them, see
+        :func:`~structpose.utils.validation.check_depth_images`). A number
+        multiplies ``X`` and the label depths by it, and the result must then
+        look metric (median valid depth 0.3-10 m) or a ValueError says what
+        the units look like. K2HPD publishes no scale: choose one that maps
+        the levels to the sensor's range (e.g. ``4.5 / 255`` if 255 meant
+        4.5 m) and state it with your results.
     return_info : bool, default=False
         Also return a dict with ``"names"`` (list of str, the image names) and
         ``"depth_filled"`` (bool array of shape (n_samples, 19): the joint's
@@ -111,15 +126,16 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
     X : ndarray of shape (n_samples, 212, 256), float32
         Channel 0 of each PNG as stored: depth normalised to 8 bits by the
         dataset's authors, values 0-255, **not metric** (no scale or offset
-        to metres is published); 0 is taken as "no reading". The shape is
-        that of the files (256 x 212 in the release).
+        to metres is published), times ``depth_scale`` when given; 0 is
+        taken as "no reading". The shape is that of the files (256 x 212 in
+        the release).
     y : ndarray of shape (n_samples, 19, 3), float64
         ``(u, v, level)`` per joint in K2HGD order (:data:`structpose.skeleton.K2HGD`).
         ``u, v`` are the annotated pixels (column, row). The labels are 2-D
         only, so ``level`` is the value of ``X`` at the pixel the joint rounds
         to or, where that pixel is 0 or the joint lies outside the image, at
         the non-zero pixel nearest to it (after clipping to the image); 0 only
-        for an all-zero image. Same non-metric units as ``X``, never NaN.
+        for an all-zero image. Same units as ``X``, never NaN.
     info : dict
         Only with ``return_info=True``.
 
@@ -128,10 +144,13 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
     FileNotFoundError
         If ``root``, the annotation file, the image folder or a listed image is
         missing.
+    NotADirectoryError
+        If ``root`` is a file.
     ValueError
         If an annotation line is malformed (the message gives file and line),
         an image is unreadable, truncated, not 8-bit or of a different size
-        than the first one, or an argument is invalid.
+        than the first one, an argument is invalid, or the scaled depth does
+        not look metric.
     ImportError
         If Pillow is not installed.
 
@@ -143,7 +162,13 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     column_of_joint = _k2hpd_columns(joint_order)
+    if depth_scale is not None:
+        check_positive(depth_scale, "depth_scale")
     root = Path(root).expanduser()
+    if root.exists() and not root.is_dir():
+        raise NotADirectoryError(
+            f"K2HPD root {root} is a file, not a folder; pass the dataset folder (the one "
+            "that contains depth_data)")
     if not root.is_dir():
         raise FileNotFoundError(f"K2HPD root folder not found: {root}")
     annotation_path = _find_file(
@@ -174,6 +199,10 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
 
     level, filled = _depth_at_joints(X, uv)
     y = np.concatenate([uv, level[..., None]], axis=2)
+    if depth_scale is not None:
+        X *= np.float32(depth_scale)
+        y[..., 2] *= depth_scale
+        _check_units(X, y, f"K2HPD depth (levels times depth_scale={depth_scale!r})")
     if return_info:
         return X, y, {"names": names, "depth_filled": filled}
     return X, y
@@ -292,7 +321,7 @@ def _depth_at_joints(X, uv):
 
 # -- ITOP -----------------------------------------------------------------------
 def load_itop(path_or_prefix, *, valid_only=True, coordinates="image", indices=None,
-              max_samples=None, return_info=False, verbose=0):
+              max_samples=None, depth_scale=1.0, return_info=False, verbose=0):
     """Load one ITOP split (Haque et al., ECCV 2016) from its HDF5 files.
 
     Parameters
@@ -318,6 +347,12 @@ def load_itop(path_or_prefix, *, valid_only=True, coordinates="image", indices=N
         repeats allowed. Exclusive with ``max_samples``.
     max_samples : int, default=None
         Load only the first ``max_samples`` of those frames.
+    depth_scale : float, default=1.0
+        Metres per stored unit of the depth maps and of
+        ``real_world_coordinates`` (both metres in the release, so 1). The
+        returned depth and label depths must look metric (median 0.3-10 m),
+        or a ValueError says what the units look like (e.g. millimetres:
+        pass ``depth_scale=0.001``).
     return_info : bool, default=False
         Also return a dict with ``"ids"`` (list of str, ``"PP_FFFFF"``: person
         and frame), ``"is_valid"`` (bool (n_samples,)), ``"visible_joints"``
@@ -344,7 +379,8 @@ def load_itop(path_or_prefix, *, valid_only=True, coordinates="image", indices=N
     ValueError
         If a file is not readable HDF5 (corrupt or truncated), lacks a dataset,
         has datasets of the wrong shape, or the depth and label files disagree
-        on their frame ids or counts; the message names the file.
+        on their frame ids or counts (the message names the file), or the
+        depth does not look metric.
     ImportError
         If h5py is not installed.
 
@@ -359,6 +395,7 @@ def load_itop(path_or_prefix, *, valid_only=True, coordinates="image", indices=N
     """
     if coordinates not in ("image", "world"):
         raise ValueError(f"coordinates must be 'image' or 'world', got {coordinates!r}")
+    check_positive(depth_scale, "depth_scale")
     depth_path, labels_path = _itop_paths(path_or_prefix)
     h5py = _import_optional("h5py", "h5py", "load_itop")
 
@@ -368,8 +405,13 @@ def load_itop(path_or_prefix, *, valid_only=True, coordinates="image", indices=N
     rows = available[_select(available.size, indices, max_samples, source=labels_path)]
     image_uv, world = _itop_joints(labels, rows, labels_path)
     X = _read_itop_depth(h5py, depth_path, labels_path, labels["id"], rows, verbose)
+    if depth_scale != 1:
+        X *= np.float32(depth_scale)
+        world *= depth_scale
 
     y = world if coordinates == "world" else np.concatenate([image_uv, world[..., 2:]], axis=2)
+    _check_units(X, y, f"ITOP depth ({depth_path.name}, depth_scale={depth_scale!r})",
+                 f"ITOP labels ({labels_path.name}, depth_scale={depth_scale!r})")
     if return_info:
         info = {"ids": [_frame_id(i) for i in labels["id"][rows]],
                 "is_valid": labels["is_valid"][rows],
@@ -504,6 +546,12 @@ def _read_itop_depth(h5py, path, labels_path, label_ids, rows, verbose):
 
 
 # -- shared helpers ---------------------------------------------------------------
+def _check_units(X, y, what, labels_what=None):
+    """The unit guard on loaded data: metric depth images and label depths."""
+    check_depth_images(X, what, allow_empty=True)
+    check_joints_against_images(y, X, labels_what or what, X_name=what)
+
+
 def _find_file(candidates, what):
     for path in candidates:
         if path.is_file():

@@ -12,6 +12,7 @@ from .base import StructuredModel
 __all__ = ["PictorialStructure"]
 
 _LOSSES = ("hamming", "distance", "binarised_mse")
+_METHODS = ("auto", "matrix", "grid")
 
 
 class PictorialStructure(StructuredModel):
@@ -147,6 +148,10 @@ class PictorialStructure(StructuredModel):
             raise TypeError(f"skeleton must be a Skeleton, got {type(self.skeleton).__name__}")
         if self.loss not in _LOSSES:
             raise ValueError(f"loss must be one of {_LOSSES}, got {self.loss!r}")
+        if not (isinstance(self.method, str) and self.method in _METHODS):
+            # The estimators pass their inference= here: name both.
+            raise ValueError(f"method (inference= of the estimators) must be one of {_METHODS}, "
+                             f"got {self.method!r}")
         if self.loss_dims not in (2, 3) or isinstance(self.loss_dims, bool):
             raise ValueError(f"loss_dims must be 2 or 3, got {self.loss_dims!r}")
         for name in ("tau", "scale", "min_deformation", "latent_radius"):
