@@ -6,7 +6,8 @@ Install the ``plot`` extra (``pip install structpose[plot]``) for matplotlib.
 import numpy as np
 
 from .skeleton import K2HGD
-from .utils.validation import check_consistent_samples, check_depth_images, check_joints
+from .utils.validation import (check_consistent_samples, check_depth_images, check_joints,
+                               check_positive)
 
 __all__ = ["plot_pose", "plot_samples", "edge_sides"]
 
@@ -161,8 +162,7 @@ def plot_samples(X, y, skeleton=K2HGD, *, n_cols=4, y_pred=None, titles=None,
         if y_pred.shape[:2] != y.shape[:2]:
             raise ValueError(f"y_pred must have shape {y.shape[:2]} + (2 or 3,), got "
                              f"{y_pred.shape}")
-    if isinstance(n_cols, bool) or not isinstance(n_cols, (int, np.integer)) or n_cols < 1:
-        raise ValueError(f"n_cols must be a positive integer, got {n_cols!r}")
+    check_positive(n_cols, "n_cols", integer=True)
     n = len(X) if max_samples is None else min(len(X), int(max_samples))
     if titles is not None and len(titles) < n:
         raise ValueError(f"titles must have at least {n} entries, got {len(titles)}")

@@ -94,9 +94,8 @@ def test_warm_start_carries_the_dual_over_to_new_latent_labels(latent_data, cls)
     # all learners share one objective; the exact QP of 1-slack gives its optimum
     optimum = OneSlackSSVM(model, C=0.3, tol=1e-6).fit(X, Y2).objective(X, Y2)
     budget = dict(max_iter=3)
-    warm = clone(first).set_params(**budget)
-    warm._solver_state, warm.coef_ = first._solver_state, first.coef_
-    warm.fit(X, Y2)
+    warm = clone(first).set_params(warm_start=False, **budget)
+    warm.fit(X, Y2, init=first.solver_state_)
     cold = cls(model, **dict(params, **budget)).fit(X, Y2)
     assert cold.history_["dual"][0] < warm.history_["dual"][0] <= optimum * (1 + 1e-6)
     assert warm.objective(X, Y2) < cold.objective(X, Y2)

@@ -90,8 +90,6 @@ def test_other_image_shape_scales_the_kinect_camera():
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"n_samples": 0}, "n_samples"),
-    ({"n_samples": 2.5}, "n_samples"),
-    ({"n_samples": True}, "n_samples"),
     ({"image_shape": (212,)}, "image_shape"),
     ({"image_shape": (212.0, 256)}, "image_shape"),
     ({"image_shape": (8, 256)}, "image_shape"),
@@ -104,6 +102,12 @@ def test_bad_input_raises_value_error_naming_the_argument(kwargs, match):
     kwargs = {"n_samples": 1, **kwargs}
     with pytest.raises(ValueError, match=match):
         make_depth_poses(**kwargs)
+
+
+@pytest.mark.parametrize("n_samples", [2.5, True, "3"])
+def test_n_samples_must_be_an_integer(n_samples):
+    with pytest.raises(TypeError, match="n_samples must be an integer"):
+        make_depth_poses(n_samples)
 
 
 def test_camera_must_be_a_depth_camera():

@@ -15,6 +15,7 @@ from sklearn.utils import Bunch, check_random_state
 
 from ..camera import KINECT_V2, KINECT_V2_HALF, DepthCamera
 from ..skeleton import K2HGD
+from ..utils.validation import check_positive
 from ._body import body_primitives, lowest_point, sample_subject
 from ._noise import kinect_noise
 from ._poses import LIMITS, forward_kinematics, sample_pose
@@ -234,9 +235,7 @@ def make_depth_poses(n_samples=100, *, image_shape=(212, 256), camera=None,
     >>> X.shape, y.shape
     ((4, 212, 256), (4, 19, 3))
     """
-    if (isinstance(n_samples, bool) or not isinstance(n_samples, numbers.Integral)
-            or n_samples < 1):
-        raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
+    check_positive(n_samples, "n_samples", integer=True)
     n_samples = int(n_samples)
     camera = _check_camera(camera, image_shape)
     level = _check_difficulty(difficulty)

@@ -18,9 +18,9 @@ batched call into the model), the primal objective, the per-iteration
 and ``predict``/``score``.
 """
 
-import numbers
 import time
 import warnings
+from dataclasses import dataclass
 
 import joblib
 import numpy as np
@@ -31,9 +31,36 @@ from sklearn.utils.validation import check_is_fitted
 
 from ..utils.validation import check_positive
 
-__all__ = ["BaseSSVM"]
+__all__ = ["BaseSSVM", "SolverState"]
 
 _HISTORY_KEYS = ("time", "primal", "dual", "gap", "oracle_calls")
+
+
+@dataclass(frozen=True)
+class SolverState:
+    """What a fit leaves behind to continue from (``solver_state_``).
+
+    Attributes
+    ----------
+    coef : ndarray of shape (size_joint_feature,)
+        Weights to start from.
+    dual : dict of ndarray or None
+        The solver's own dual variables (None for primal solvers), valid for
+        the inputs identified by ``fingerprint``.
+    fingerprint : str
+        Hash of the inputs and the model's parameters the dual belongs to.
+    psi_true : ndarray of shape (n_samples, size_joint_feature)
+        Joint features of the labels the dual was computed for.
+    reference : ndarray
+        The model's loss reference of those labels (``model.loss_reference``);
+        the dual carries over to new labels only while it is unchanged.
+    """
+
+    coef: np.ndarray
+    dual: object
+    fingerprint: str
+    psi_true: np.ndarray
+    reference: np.ndarray
 
 
 def _oracle_chunk(model, X, Y, w, psi_true):
@@ -105,62 +132,96 @@ class BaseSSVM(BaseEstimator):
         self.verbose = verbose
 
     # -- fitting ---------------------------------------------------------------
-    def fit(self, X, Y):
+    def fit(self, X, Y, *, init=None):
         """Learn ``coef_`` from inputs ``X`` and labels ``Y`` (containers of ``model``).
+
+        Parameters
+        ----------
+        X, Y
+            Inputs and labels in the containers of ``model``.
+        init : SolverState, default=None
+            Start from this state (e.g. another fit's ``solver_state_``, with
+            its ``coef`` replaced) instead of from ``w = max(0, lower_bounds)``.
+            Its dual part is used where it belongs to the same inputs and
+            model (see ``warm_start``); otherwise only ``init.coef`` is.
+            ``warm_start=True`` is ``init=self.solver_state_``.
 
         Returns
         -------
         self
         """
-        check_positive(self.C, "C")
-        check_positive(self.max_iter, "max_iter", integer=True)
-        check_positive(self.tol, "tol", allow_zero=True)
+        self._check_params()
+        if init is not None and not isinstance(init, SolverState):
+            raise TypeError(f"init must be a SolverState (a fitted learner's solver_state_), "
+                            f"got {type(init).__name__}")
         model = self.model.initialize(X, Y)
         X, Y = model.check_X_Y(X, Y)
-        self.model_ = model
-        self._lb = (np.full(model.size_joint_feature, -np.inf) if model.lower_bounds is None
-                    else np.asarray(model.lower_bounds, dtype=float))
-        w0 = np.maximum(0.0, self._lb)
-        reuse = (self.warm_start and getattr(self, "coef_", None) is not None
-                 and self.coef_.shape == w0.shape)
-        if reuse:
-            w0 = np.maximum(self.coef_, self._lb)
+        lb = (np.full(model.size_joint_feature, -np.inf) if model.lower_bounds is None
+              else np.asarray(model.lower_bounds, dtype=float))
+        if init is None and self.warm_start:
+            init = getattr(self, "solver_state_", None)
+        w0 = np.maximum(0.0, lb)
+        if init is not None and init.coef.shape == w0.shape:
+            w0 = np.maximum(init.coef, lb)
         fingerprint = joblib.hash((X, model.get_params()))
-        state = getattr(self, "_solver_state", None) if reuse else None
-        if state is not None and state.get("fingerprint") != fingerprint:
-            state = None
+        psi_true = model.batch_joint_feature(X, Y)
+        reference = model.loss_reference(Y)
+        dual = None
+        if (init is not None and init.dual is not None and init.fingerprint == fingerprint
+                and np.array_equal(init.reference, reference)):
+            shift = psi_true - init.psi_true
+            dual = init.dual if not shift.any() else self._relabel(init.dual, shift)
+        # fit-time state lives on self only while _solve runs (the oracle and
+        # the history need it); it is removed before fit returns
+        self.model_ = model
+        self._lb = lb
         self._rng = check_random_state(self.random_state)
         self.n_oracle_calls_ = 0
         self._history = {k: [] for k in _HISTORY_KEYS}
         self._t0 = time.perf_counter()
-        psi_true = model.batch_joint_feature(X, Y)
-        reference = model.loss_reference(Y)
-        if state is not None and not np.array_equal(state["reference"], reference):
-            state = None
-        elif state is not None:
-            shift = psi_true - state["psi_true"]
-            state = state if not shift.any() else self._relabel(state, shift)
-        w, converged, state = self._solve(X, Y, psi_true, w0, state)
-        state = dict(state or {}, fingerprint=fingerprint, psi_true=psi_true,
-                     reference=reference)
-        self._solver_state = state
-        self.coef_ = np.maximum(w, self._lb)
-        self.history_ = {k: np.asarray(v, dtype=float) for k, v in self._history.items()}
-        self.n_iter_ = len(self._history["time"])
+        try:
+            w, converged, dual = self._solve(X, Y, psi_true, w0, dual)
+            history = {k: np.asarray(v, dtype=float) for k, v in self._history.items()}
+        finally:
+            del self._history, self._rng, self._t0, self._lb
+        self.coef_ = np.maximum(w, lb)
+        self.solver_state_ = SolverState(coef=self.coef_.copy(), dual=dual,
+                                         fingerprint=fingerprint, psi_true=psi_true,
+                                         reference=reference)
+        self.history_ = history
+        self.n_iter_ = len(history["time"])
         self.converged_ = bool(converged)
         if not converged:
             warnings.warn(f"{type(self).__name__} stopped at max_iter={self.max_iter} before "
                           f"reaching tol={self.tol}; the last relative gap was "
-                          f"{self._last_relative_gap():.3g}", ConvergenceWarning, stacklevel=2)
-        del self._history, self._rng
+                          f"{self.relative_gap_:.3g}", ConvergenceWarning, stacklevel=2)
         return self
 
-    def _solve(self, X, Y, psi_true, w0, state):
-        """Run the solver; return ``(w, converged, solver_state)``."""
+    def _check_params(self):
+        """Validate the parameters (called first by ``fit``; cheap, touches no data)."""
+        check_positive(self.C, "C")
+        check_positive(self.max_iter, "max_iter", integer=True)
+        check_positive(self.tol, "tol", allow_zero=True)
+
+    @property
+    def relative_gap_(self):
+        """Relative duality gap ``(primal - dual) / primal`` certified last (NaN if none)."""
+        check_is_fitted(self, "history_")
+        gaps, primal = self.history_["gap"], self.history_["primal"]
+        ok = np.isfinite(gaps)
+        return float(gaps[ok][-1] / abs(primal[ok][-1])) if ok.any() else np.nan
+
+    def _solve(self, X, Y, psi_true, w0, dual):
+        """Run the solver from ``w0`` (or from its own ``dual`` state, when given).
+
+        Returns ``(w, converged, dual)``: the weights to keep, whether the
+        stopping rule was met, and the solver's dual state (a dict of arrays,
+        or None) for a later warm start.
+        """
         raise NotImplementedError
 
-    def _relabel(self, state, shift):
-        """The solver state for new labels of the same inputs, or None to restart.
+    def _relabel(self, dual, shift):
+        """The dual state for new labels of the same inputs, or None to restart.
 
         ``shift`` (n_samples, size_joint_feature) is ``psi(x_i, y_i_new) -
         psi(x_i, y_i_old)``. Dual variables are distributions over each
@@ -214,12 +275,6 @@ class BaseSSVM(BaseEstimator):
         h["oracle_calls"].append(self.n_oracle_calls_)
         return bool(primal - dual <= self.tol * abs(primal))
 
-    def _last_relative_gap(self):
-        gaps = np.asarray(self._history["gap"], dtype=float)
-        primal = np.asarray(self._history["primal"], dtype=float)
-        ok = np.isfinite(gaps)
-        return float(gaps[ok][-1] / abs(primal[ok][-1])) if ok.any() else np.nan
-
     # -- using the fitted weights ----------------------------------------------
     def objective(self, X, Y, w=None):
         """Primal objective ``J(w)`` on ``(X, Y)`` (``w=coef_`` by default).
@@ -249,14 +304,3 @@ class BaseSSVM(BaseEstimator):
         Y_hat = self.model_.batch_inference(X, self.coef_)
         return float(1.0 - np.mean(self.model_.batch_loss(X, Y, Y_hat)))
 
-
-def _check_choice(value, name, choices):
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-    return value
-
-
-def _check_int(value, name, minimum):
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)

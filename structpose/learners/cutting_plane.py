@@ -22,11 +22,15 @@ the optimum). This equals ``C`` times the violation of the most violated
 constraint plus the QP's own gap.
 """
 
+import warnings
+
 import numpy as np
+from sklearn.exceptions import ConvergenceWarning
 
 from ..utils.progress import progress
-from .base import BaseSSVM, _check_choice, _check_int
-from .qp import QP_SOLVERS, qp_primal_dual, solve_qp
+from ..utils.validation import check_choice, check_positive
+from .base import BaseSSVM
+from .qp import QP_SOLVERS, QPError, qp_primal_dual, solve_qp
 
 __all__ = ["NSlackSSVM", "OneSlackSSVM"]
 
@@ -54,9 +58,8 @@ class _CuttingPlaneSSVM(BaseSSVM):
     inactive_window : int or None, default=2
         QP solves a constraint may stay inactive (zero dual) before it is
         pruned; None keeps every constraint. Aggressive pruning keeps the
-        n-slack working set small (5x faster with OSQP than a window of 50 on
-        the benchmark problem); pruned labels come back through the cache or
-        the oracle when they are violated again.
+        n-slack working set small; pruned labels come back through the cache
+        or the oracle when they are violated again.
     cache_size : int, default=10
         Cached labels per sample (0 disables the cache).
 
@@ -97,16 +100,22 @@ class _CuttingPlaneSSVM(BaseSSVM):
         return float(np.maximum(hinge - xi, 0.0).sum())
 
     def _solve_working_set(self, G, b, slack, n_slacks, w, alpha, qp_tol):
+        """The working-set QP's solution; raises ``QPError`` when every backend fails."""
         qp = solve_qp(G, b, slack, float(self.C), n_slacks=n_slacks, lower_bounds=self._lb,
                       solver=self.qp_solver, warm_start=(w, alpha), tol=qp_tol,
                       solver_options=self.qp_options)
         return qp.w, qp.alpha, qp.xi, qp.dual
 
+    def _check_params(self):
+        super()._check_params()
+        check_choice(self.qp_solver, "qp_solver", QP_SOLVERS)
+        check_positive(self.cache_size, "cache_size", integer=True, allow_zero=True)
+        if self.inactive_window is not None:
+            check_positive(self.inactive_window, "inactive_window", integer=True)
+
     def _solve(self, X, Y, psi_true, w0, state):
-        _check_choice(self.qp_solver, "qp_solver", QP_SOLVERS)
-        cache_size = _check_int(self.cache_size, "cache_size", 0)
-        window = (None if self.inactive_window is None
-                  else _check_int(self.inactive_window, "inactive_window", 1))
+        cache_size = int(self.cache_size)
+        window = None if self.inactive_window is None else int(self.inactive_window)
         n, d = psi_true.shape
         n_slacks = 1 if self._one_slack else n
         C, lb = float(self.C), self._lb
@@ -131,56 +140,62 @@ class _CuttingPlaneSSVM(BaseSSVM):
         # evaluated point with the lowest primal objective, not the last one.
         best_primal, w_best = np.inf, w
         rows = np.arange(n)
-        for _ in progress(range(self.max_iter), verbose=self.verbose,
-                          desc=type(self).__name__):
-            from_cache = False
-            if cache_size and np.isfinite(last_primal):
-                cached = cache_loss - np.einsum("ncd,d->nc", cache_dpsi, w)
-                best = np.argmax(cached, axis=1)
-                hinge = cached[rows, best]
-                from_cache = (C * self._violation(hinge, xi)
-                              > max(self.tol * last_primal, _CACHE_FRACTION * last_gap))
+        try:
+            for _ in progress(range(self.max_iter), verbose=self.verbose,
+                              desc=type(self).__name__):
+                from_cache = False
+                if cache_size and np.isfinite(last_primal):
+                    cached = cache_loss - np.einsum("ncd,d->nc", cache_dpsi, w)
+                    best = np.argmax(cached, axis=1)
+                    hinge = cached[rows, best]
+                    from_cache = (C * self._violation(hinge, xi)
+                                  > max(self.tol * last_primal, _CACHE_FRACTION * last_gap))
+                    if from_cache:
+                        dpsi, loss = cache_dpsi[rows, best], cache_loss[rows, best]
                 if from_cache:
-                    dpsi, loss = cache_dpsi[rows, best], cache_loss[rows, best]
-            if from_cache:
-                self._record(np.nan, dual)
-            else:
-                dpsi, loss = self._oracle(X, Y, w, psi_true)
-                hinge = loss - dpsi @ w
-                last_primal = self._primal(w, dpsi, loss)
-                last_gap = last_primal - dual
-                if last_primal < best_primal:
-                    best_primal, w_best = last_primal, w
-                if cache_size:
-                    cache_dpsi[:, 1 + cache_next] = dpsi
-                    cache_loss[:, 1 + cache_next] = loss
-                    cache_next = (cache_next + 1) % cache_size
-                # the gap certifies the point that would be returned now
-                if self._record(best_primal, dual):
-                    converged = True
-                    break
-            G_new, b_new, slack_new = self._cuts(dpsi, loss, hinge, xi)
-            if len(b_new) == 0:
-                if from_cache:
+                    self._record(np.nan, dual)
+                else:
+                    dpsi, loss = self._oracle(X, Y, w, psi_true)
+                    hinge = loss - dpsi @ w
+                    last_primal = self._primal(w, dpsi, loss)
+                    last_gap = last_primal - dual
+                    if last_primal < best_primal:
+                        best_primal, w_best = last_primal, w
+                    if cache_size:
+                        cache_dpsi[:, 1 + cache_next] = dpsi
+                        cache_loss[:, 1 + cache_next] = loss
+                        cache_next = (cache_next + 1) % cache_size
+                    # the gap certifies the point that would be returned now
+                    if self._record(best_primal, dual):
+                        converged = True
+                        break
+                G_new, b_new, slack_new = self._cuts(dpsi, loss, hinge, xi)
+                if len(b_new) == 0:
+                    if from_cache:
+                        continue
+                    if qp_tol <= 1e-10 or not len(b):
+                        break
+                    # nothing violated, yet the gap exceeds tol: the QP was too loose
+                    qp_tol = max(1e-2 * qp_tol, 1e-10)
+                    w, alpha, xi, dual = self._solve_working_set(G, b, slack, n_slacks, w, alpha,
+                                                                 qp_tol)
                     continue
-                if qp_tol <= 1e-10 or not len(b):
-                    break
-                # nothing violated, yet the gap exceeds tol: the QP was too loose
-                qp_tol = max(1e-2 * qp_tol, 1e-10)
+                G = np.vstack([G, G_new])
+                b = np.concatenate([b, b_new])
+                slack = np.concatenate([slack, slack_new])
+                alpha = np.concatenate([alpha, np.zeros(len(b_new))])
+                age = np.concatenate([age, np.zeros(len(b_new), dtype=int)])
                 w, alpha, xi, dual = self._solve_working_set(G, b, slack, n_slacks, w, alpha,
                                                              qp_tol)
-                continue
-            G = np.vstack([G, G_new])
-            b = np.concatenate([b, b_new])
-            slack = np.concatenate([slack, slack_new])
-            alpha = np.concatenate([alpha, np.zeros(len(b_new))])
-            age = np.concatenate([age, np.zeros(len(b_new), dtype=int)])
-            w, alpha, xi, dual = self._solve_working_set(G, b, slack, n_slacks, w, alpha,
-                                                         qp_tol)
-            if window is not None:
-                age = np.where(alpha > 1e-10 * C, 0, age + 1)
-                keep = age <= window
-                G, b, slack, alpha, age = G[keep], b[keep], slack[keep], alpha[keep], age[keep]
+                if window is not None:
+                    age = np.where(alpha > 1e-10 * C, 0, age + 1)
+                    keep = age <= window
+                    G, b, slack, alpha, age = G[keep], b[keep], slack[keep], alpha[keep], age[keep]
+        except QPError as exc:
+            # keep what the oracle passes certified: the best evaluated point
+            warnings.warn(f"{type(self).__name__}: the working-set QP failed ({exc}); "
+                          "returning the best evaluated point", ConvergenceWarning,
+                          stacklevel=3)
         return w_best, converged, dict(G=G, b=b, slack=slack, alpha=alpha)
 
 

@@ -25,7 +25,8 @@ slightly worse than the oracle's.
 import numpy as np
 
 from ..utils.progress import progress
-from .base import BaseSSVM, _check_choice, _check_int
+from ..utils.validation import check_bool, check_choice, check_positive
+from .base import BaseSSVM
 
 __all__ = ["FrankWolfeSSVM"]
 
@@ -78,9 +79,14 @@ class FrankWolfeSSVM(BaseSSVM):
         w = np.maximum(v, self._lb)
         return w, self.C * l_sum + 0.5 * w @ w - w @ v
 
+    def _check_params(self):
+        super()._check_params()
+        check_choice(self.sampling, "sampling", ("perm", "gap"))
+        check_positive(self.cache_size, "cache_size", integer=True, allow_zero=True)
+        check_bool(self.averaging, "averaging")
+
     def _solve(self, X, Y, psi_true, w0, state):
-        _check_choice(self.sampling, "sampling", ("perm", "gap"))
-        cache_size = _check_int(self.cache_size, "cache_size", 0)
+        cache_size = int(self.cache_size)
         n, d = psi_true.shape
         C = float(self.C)
         if state is not None:

@@ -17,8 +17,8 @@ non-increasing; should an inexactly solved round end above the bound it
 started from, the previous ``w`` is kept, which preserves the guarantee.
 """
 
-import numbers
 import warnings
+from dataclasses import replace
 
 import numpy as np
 from sklearn.base import BaseEstimator, clone
@@ -32,6 +32,13 @@ from .base import BaseSSVM
 __all__ = ["LatentSSVM"]
 
 
+def _round_record(learner):
+    """What one CCCP round's inner solve achieved (an entry of ``rounds_``)."""
+    return {"relative_gap": learner.relative_gap_, "converged": learner.converged_,
+            "n_iter": learner.n_iter_, "n_oracle_calls": learner.n_oracle_calls_,
+            "seconds": float(learner.history_["time"][-1]) if learner.n_iter_ else 0.0}
+
+
 class LatentSSVM(BaseEstimator):
     """CCCP around any structural SVM learner of :mod:`structpose.learners`.
 
@@ -39,7 +46,9 @@ class LatentSSVM(BaseEstimator):
     ----------
     base_learner : BaseSSVM
         Unfitted learner (its model must implement ``batch_latent``); it is
-        cloned, then refitted with ``warm_start=True`` in every round.
+        cloned, then refitted in every round from the previous round's
+        ``solver_state_`` (its dual moved to the new labels) and weights. A
+        round that stops before its ``tol`` warns (``ConvergenceWarning``).
     max_cccp_iter : int, default=10
         Maximum number of imputation rounds.
     tol : float, default=1e-3
@@ -59,6 +68,10 @@ class LatentSSVM(BaseEstimator):
         Imputed labels used in the last round (``model.batch_latent`` output;
         for PictorialStructure an int array (N, 2, K) of configurations and
         loss references).
+    rounds_ : list of dict
+        Per round, the inner learner's result: ``"relative_gap"`` (its last
+        certified relative duality gap), ``"converged"``, ``"n_iter"``,
+        ``"n_oracle_calls"`` and ``"seconds"``.
     cccp_objective_ : ndarray of shape (n_cccp_iter_,)
         ``F`` after each round (exact primal objectives, non-increasing).
     n_cccp_iter_ : int
@@ -82,20 +95,14 @@ class LatentSSVM(BaseEstimator):
         if not isinstance(self.base_learner, BaseSSVM):
             raise TypeError(f"base_learner must be a structpose learner, got "
                             f"{type(self.base_learner).__name__}")
-        if (isinstance(self.max_cccp_iter, bool)
-                or not isinstance(self.max_cccp_iter, numbers.Integral)
-                or self.max_cccp_iter < 1):
-            raise ValueError(f"max_cccp_iter must be a positive integer, got "
-                             f"{self.max_cccp_iter!r}")
+        check_positive(self.max_cccp_iter, "max_cccp_iter", integer=True)
         check_positive(self.tol, "tol", allow_zero=True)
         learner = clone(self.base_learner)
+        learner._check_params()
         Y = learner.model.batch_latent(X, Z, None)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            learner.fit(X, Y)
+        history = [_round_record(learner.fit(X, Y))]
         w = learner.coef_
         objectives = [learner.objective(X, Y)]
-        learner.set_params(warm_start=True)
         converged = False
         for _ in progress(range(1, self.max_cccp_iter), verbose=self.verbose,
                           desc="LatentSSVM"):
@@ -104,10 +111,9 @@ class LatentSSVM(BaseEstimator):
                 converged = True
                 break
             bound = learner.objective(X, Y_new, w)     # f_{t+1}(w_t) <= f_t(w_t)
-            learner.coef_ = w
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", ConvergenceWarning)
-                learner.fit(X, Y_new)
+            # warm start: the last round's dual, moved to the new labels, and w
+            learner.fit(X, Y_new, init=replace(learner.solver_state_, coef=w))
+            history.append(_round_record(learner))
             objective = learner.objective(X, Y_new)
             if objective > bound:
                 objective = bound
@@ -122,6 +128,7 @@ class LatentSSVM(BaseEstimator):
             warnings.warn(f"LatentSSVM stopped at max_cccp_iter={self.max_cccp_iter} before "
                           "the imputations settled", ConvergenceWarning, stacklevel=2)
         self.base_learner_ = learner
+        self.rounds_ = history
         self.model_ = learner.model_
         self.coef_ = w.copy()
         self.latent_ = Y

@@ -1,10 +1,10 @@
 """Multi-class classification as a structured model (Crammer & Singer)."""
 
-import numbers
 
 import numpy as np
 from sklearn.base import clone
 
+from ..utils.validation import check_positive
 from .base import StructuredModel
 
 __all__ = ["MultiClass"]
@@ -43,9 +43,9 @@ class MultiClass(StructuredModel):
         return self.n_classes * self.n_features
 
     def _check_params(self):
-        if (isinstance(self.n_classes, bool) or not isinstance(self.n_classes, numbers.Integral)
-                or self.n_classes < 2):
-            raise ValueError(f"n_classes must be an integer >= 2, got {self.n_classes!r}")
+        check_positive(self.n_classes, "n_classes", integer=True)
+        if self.n_classes < 2:
+            raise ValueError(f"n_classes must be >= 2, got {self.n_classes!r}")
 
     def initialize(self, X, Y):
         """Copy of the model with ``n_features`` taken from ``X`` (validated)."""
