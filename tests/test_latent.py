@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
-from structpose.learners import FrankWolfeSSVM, LatentSSVM, NSlackSSVM, OneSlackSSVM
+from structpose.learners import (DualCoordinateSSVM, FrankWolfeSSVM, LatentSSVM, NSlackSSVM,
+                                 OneSlackSSVM)
 from structpose.models import MultiClass, PictorialStructure, make_pictorial_problem
 
 
@@ -77,7 +78,7 @@ def test_clone_round_trip():
     assert copy.max_cccp_iter == 3 and copy.tol == 0.1
 
 
-@pytest.mark.parametrize("cls", [FrankWolfeSSVM, OneSlackSSVM, NSlackSSVM])
+@pytest.mark.parametrize("cls", [FrankWolfeSSVM, OneSlackSSVM, NSlackSSVM, DualCoordinateSSVM])
 def test_warm_start_carries_the_dual_over_to_new_latent_labels(latent_data, cls):
     """A CCCP round changes the imputed configurations, not the loss reference:
     the re-expressed dual is still a valid lower bound, better than a restart's,
