@@ -74,8 +74,35 @@ _DATA_HELP = ("synthetic[:N[:DIFFICULTY]] (rendered; default N=1000, normal), k2
               "(K2HPD folder; --split), or itop:PREFIX (e.g. /data/ITOP_side_train)")
 
 
-def load_data(spec, *, split="train", seed=0):
-    """Resolve a ``--data`` specification to ``(X, y, skeleton, camera)``."""
+def _depth_scale(value):
+    """The ``--depth-scale`` type: metres per stored unit, a finite number > 0."""
+    import math
+
+    try:
+        scale = float(value)
+    except ValueError:
+        scale = math.nan
+    if not (math.isfinite(scale) and scale > 0):
+        raise argparse.ArgumentTypeError(
+            f"expected metres per stored depth unit, a finite number > 0 (0.001 for "
+            f"millimetres), got {value!r}")
+    return scale
+
+
+def _unit_error(exc):
+    """A loader's unit-guard ValueError as a CLIError that names ``--depth-scale``."""
+    return CLIError(str(exc).replace("pass depth_scale=", "pass --depth-scale ")
+                    .replace("where the loader/CLI offers it", "(metres per stored unit)"))
+
+
+def load_data(spec, *, split="train", seed=0, depth_scale=None):
+    """Resolve a ``--data`` specification to ``(X, y, skeleton, camera)``.
+
+    ``depth_scale`` (``--depth-scale``) is the metres per stored unit of the
+    dataset's depth: None takes the format's unit (ITOP: metres); K2HPD
+    stores 8-bit levels without a published scale, so it needs one. The
+    loaders refuse data that does not then look metric.
+    """
     from .camera import ITOP_CAMERA, KINECT_V2_HALF
     from .skeleton import ITOP, K2HGD
 
@@ -83,6 +110,9 @@ def load_data(spec, *, split="train", seed=0):
     if kind == "synthetic":
         from .datasets import make_depth_poses
 
+        if depth_scale is not None:
+            raise CLIError(f"--depth-scale applies to k2hpd: and itop: data; --data {spec!r} "
+                           "is rendered in metres")
         parts = rest.split(":") if rest else []
         try:
             n = int(parts[0]) if parts and parts[0] else 1000
@@ -94,12 +124,23 @@ def load_data(spec, *, split="train", seed=0):
     if kind == "k2hpd" and rest:
         from .datasets import load_k2hpd
 
-        X, y = load_k2hpd(rest, split=split)
+        if depth_scale is None:
+            raise CLIError(
+                f"--data {spec!r}: K2HPD stores depth as 8-bit levels, not metres, and "
+                "publishes no scale; pass --depth-scale METRES_PER_LEVEL (e.g. "
+                f"{4.5 / 255:.4g} if level 255 is 4.5 m) and report it with the results")
+        try:
+            X, y = load_k2hpd(rest, split=split, depth_scale=depth_scale)
+        except ValueError as exc:
+            raise _unit_error(exc) from None
         return X, y, K2HGD, KINECT_V2_HALF
     if kind == "itop" and rest:
         from .datasets import load_itop
 
-        X, y = load_itop(rest)
+        try:
+            X, y = load_itop(rest, depth_scale=1.0 if depth_scale is None else depth_scale)
+        except ValueError as exc:
+            raise _unit_error(exc) from None
         return X, y, ITOP, ITOP_CAMERA
     raise CLIError(f"--data {spec!r}: expected {_DATA_HELP}")
 
@@ -108,40 +149,140 @@ def _add_data_arguments(p):
     p.add_argument("--data", default="synthetic", help=_DATA_HELP)
     p.add_argument("--split", default="train", choices=["train", "test"],
                    help="K2HPD split (default train)")
+    p.add_argument("--depth-scale", type=_depth_scale, default=None, metavar="METRES",
+                   help="metres per stored depth unit of --data (default: the format's; "
+                        "ITOP 1 = metres; K2HPD's 8-bit levels need one)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
+def _stage_default(stage, name):
+    """The default of a stage's parameter, read from its class (``--help`` shows the truth)."""
+    import inspect
+
+    if stage == "proposer":
+        from .proposals import PartProposer as cls
+    else:
+        from .estimators import PictorialStructureSVM as cls
+    return inspect.signature(cls).parameters[name].default
+
+
 def _add_train(subparsers):
+    from .estimators import LEARNERS
+
     p = subparsers.add_parser(
         "train", help="train StructPose and save it with joblib",
-        description="Train the whole method (FCN, appearance network, structured SVM) and "
-                    "save the fitted estimator.")
+        description="Train the whole method (FCN, appearance network, structured SVM) with "
+                    "StructPose's defaults, overriding only what is given here, and save the "
+                    "fitted estimator. Every parameter is checked before the data are loaded; "
+                    "the trained networks are cached as soon as they exist, so a failure in a "
+                    "later stage loses no training: rerun the same command.")
     _add_data_arguments(p)
     p.add_argument("--out", required=True, help="output model file, e.g. model.joblib")
-    p.add_argument("--epochs", type=int, default=None, help="FCN epochs (default: estimator's)")
-    p.add_argument("--C", type=float, default=1.0, help="structured SVM regularisation")
-    p.add_argument("--learner", default="one_slack",
-                   choices=["one_slack", "n_slack", "frank_wolfe", "subgradient"],
-                   help="structured SVM solver (default one_slack)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.add_argument("--epochs", type=int, default=None,
+                   help="FCN epochs, proposer__n_epochs (default "
+                        f"{_stage_default('proposer', 'n_epochs')})")
+    p.add_argument("--C", type=float, default=None,
+                   help=f"structured SVM regularisation, structure__C (default "
+                        f"{_stage_default('structure', 'C')})")
+    p.add_argument("--learner", default=None, choices=sorted(LEARNERS),
+                   help="structured SVM solver, structure__learner (default "
+                        f"{_stage_default('structure', 'learner')})")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="any StructPose parameter by its nested name, e.g. "
+                        "--set structure__max_samples=500 --set appearance__n_epochs=8 "
+                        "(VALUE is a Python literal; repeatable)")
+    p.add_argument("--cache", default=None,
+                   help="folder caching the trained networks (default OUT.cache, removed "
+                        "after a successful run; a given folder is kept)")
     p.add_argument("--n-jobs", type=int, default=None)
     p.set_defaults(run=_run_train)
 
 
-def _run_train(args):
-    import joblib
+def _parse_assignments(items):
+    """``["a__b=1", ...]`` -> ``{"a__b": 1, ...}`` with literal values (strings otherwise)."""
+    import ast
 
+    params = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise CLIError(f"--set {item!r}: expected NAME=VALUE, e.g. structure__C=0.1")
+        try:
+            params[name.strip()] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            params[name.strip()] = text
+    return params
+
+
+def _conventions(spec):
+    """``(skeleton, camera)`` of the dataset a ``--data`` specification names."""
+    from .camera import ITOP_CAMERA, KINECT_V2_HALF
+    from .skeleton import ITOP, K2HGD
+
+    return (ITOP, ITOP_CAMERA) if spec.partition(":")[0] == "itop" else (K2HGD, KINECT_V2_HALF)
+
+
+def train_estimator(args, skeleton, camera):
+    """The ``StructPose`` that ``structpose train`` fits: the defaults, overridden by ``args``."""
     from .estimators import StructPose
+
+    params = {"proposer__skeleton": skeleton, "structure__skeleton": skeleton,
+              "structure__camera": camera}
+    for option, name in (("epochs", "proposer__n_epochs"), ("C", "structure__C"),
+                         ("learner", "structure__learner")):
+        if getattr(args, option) is not None:
+            params[name] = getattr(args, option)
+    params.update(_parse_assignments(args.set))
+    model = StructPose(n_jobs=args.n_jobs, random_state=args.seed, verbose=1)
+    # set_params needs the stages to exist before their nested parameters are set
+    from .appearance import PartAppearance
+    from .estimators import PictorialStructureSVM
     from .proposals import PartProposer
 
-    X, y, skeleton, camera = load_data(args.data, split=args.split, seed=args.seed)
-    proposer = PartProposer(skeleton, random_state=args.seed, verbose=1)
-    if args.epochs is not None:
-        proposer.set_params(n_epochs=args.epochs)
-    model = StructPose(proposer, skeleton=skeleton, camera=camera, C=args.C,
-                       learner=args.learner, n_jobs=args.n_jobs, random_state=args.seed,
-                       verbose=1).fit(X, y)
-    joblib.dump(model, args.out)
-    print(f"trained on {len(X)} images; model written to {args.out}")
+    model.set_params(proposer=PartProposer(), appearance=PartAppearance(),
+                     structure=PictorialStructureSVM())
+    for name, value in params.items():
+        try:
+            model.set_params(**{name: value})
+        except ValueError:
+            stage = name.partition("__")[0]
+            raise CLIError(f"{name}: not a parameter of StructPose's {stage!r} stage (names "
+                           "are stage__parameter, e.g. structure__C)") from None
+    return model
+
+
+def _run_train(args):
+    import shutil
+    from pathlib import Path
+
+    import joblib
+
+    from .utils.io import atomic_write
+
+    _check_output_paths({"--out": args.out}, {}, force=args.force)
+    skeleton, camera = _conventions(args.data)
+    model = train_estimator(args, skeleton, camera)
+    model.check_params()       # before the data are loaded or rendered
+    cache = Path(args.cache if args.cache is not None else str(args.out) + ".cache")
+    model.set_params(memory=cache)
+    X, y, _, _ = load_data(args.data, split=args.split, seed=args.seed,
+                           depth_scale=args.depth_scale)
+    try:
+        model.fit(X, y)
+    except BaseException:
+        if cache.exists():
+            print(f"structpose train: the stages trained so far are cached in {cache}; "
+                  "rerun the same command to continue from them", file=sys.stderr)
+        raise
+    model.set_params(memory=None)
+    atomic_write(args.out, lambda tmp: joblib.dump(model, tmp))
+    if args.cache is None:
+        shutil.rmtree(cache, ignore_errors=True)
+    rounds = model.structure_.learner_.rounds_
+    gaps = ", ".join(f"{100 * r['relative_gap']:.2f} %" for r in rounds)
+    print(f"trained on {len(X)} images (structured SVM on {len(model.structure_subset_)}; "
+          f"duality gap per CCCP round: {gaps}); model written to {args.out}")
 
 
 def load_model(path):
@@ -151,6 +292,12 @@ def load_model(path):
     you trust.
     """
     import pickle
+    from pathlib import Path
+
+    if Path(path).is_dir():
+        raise CLIError(f"--model {path}: is a folder, expected a model file")
+    if not Path(path).exists():
+        raise CLIError(f"--model {path}: model file not found")
 
     import joblib
 
@@ -159,13 +306,13 @@ def load_model(path):
     try:
         model = joblib.load(path)
     except FileNotFoundError:
-        raise CLIError(f"model file not found: {path}") from None
+        raise CLIError(f"--model {path}: model file not found") from None
     except (pickle.UnpicklingError, EOFError, ValueError, KeyError, AttributeError,
-            ImportError, IndexError, TypeError) as exc:
-        raise CLIError(f"cannot read model file {path}: not a structpose model or corrupt "
-                       f"({type(exc).__name__}: {exc})") from None
+            ImportError, IndexError, TypeError, OSError) as exc:
+        raise CLIError(f"--model {path}: cannot read model file: not a structpose model or "
+                       f"corrupt ({type(exc).__name__}: {exc})") from None
     if not isinstance(model, StructPose):
-        raise CLIError(f"{path} holds a {type(model).__name__}, not a StructPose model")
+        raise CLIError(f"--model {path}: holds a {type(model).__name__}, not a StructPose model")
     return model
 
 
@@ -173,7 +320,9 @@ def _add_evaluate(subparsers):
     p = subparsers.add_parser(
         "evaluate", help="PDJ of a saved model on a dataset",
         description="Print PDJ at 0.05/0.10/0.15/0.20, their average and per-joint PDJ@0.10.")
-    p.add_argument("--model", required=True, help="model file written by `structpose train`")
+    p.add_argument("--model", required=True,
+                   help="model file written by `structpose train` (a pickle: loading it "
+                        "runs code, so load only files you trust)")
     _add_data_arguments(p)
     p.set_defaults(run=_run_evaluate)
 
@@ -182,7 +331,8 @@ def _run_evaluate(args):
     from .metrics import PAPER_THRESHOLDS, pdj_curve, pdj_score
 
     model = load_model(args.model)
-    X, y, skeleton, _ = load_data(args.data, split=args.split, seed=args.seed)
+    X, y, skeleton, _ = load_data(args.data, split=args.split, seed=args.seed,
+                                  depth_scale=args.depth_scale)
     pred = model.predict(X)
     _, pdj = pdj_curve(y, pred, PAPER_THRESHOLDS, skeleton=skeleton)
     print("  ".join(f"PDJ@{t:.2f}={100 * v:.1f}%" for t, v in zip(PAPER_THRESHOLDS, pdj))
@@ -192,23 +342,40 @@ def _run_evaluate(args):
         print(f"  {name:>14}: {100 * v:5.1f}%")
 
 
-def read_depth_file(path):
-    """A depth image from ``.npy`` (metres) or a 16-bit PNG (millimetres), as (H, W) metres."""
+def read_depth_file(path, depth_scale=None):
+    """A depth image from ``.npy`` or a PNG, as an (H, W) float32 array of metres.
+
+    ``depth_scale`` is the metres per stored unit; None takes the format's
+    unit: ``.npy`` metres (1), 16-bit PNG millimetres (0.001). 8-bit PNGs
+    (grey, or channel 0 of a colour PNG as in K2HPD) need an explicit scale.
+    The result must look metric (median valid depth 0.3-10 m): a millimetre
+    ``.npy`` is refused with a one-line error that says to pass
+    ``--depth-scale 0.001``.
+    """
+    from pathlib import Path
+
     import numpy as np
 
+    from .utils.validation import check_depth_images
+
     lower = str(path).lower()
+    if Path(path).is_dir():
+        raise CLIError(f"{path}: is a folder, expected a depth image file")
     try:
         if lower.endswith(".npy"):
             depth = np.load(path, allow_pickle=False)
+            default_scale = 1.0
         elif lower.endswith(".png"):
             from PIL import Image
 
             with Image.open(path) as image:
                 depth = np.asarray(image)
-            if depth.dtype != np.uint16:
-                raise CLIError(f"{path}: expected a 16-bit PNG of millimetres, got "
-                               f"{depth.dtype} mode")
-            depth = depth.astype(np.float32) / 1000
+            if depth.dtype == np.uint8 and depth_scale is not None:
+                depth = depth if depth.ndim == 2 else depth[..., 0]
+            elif depth.dtype != np.uint16:
+                raise CLIError(f"{path}: expected a 16-bit PNG of millimetres (or an 8-bit PNG "
+                               f"with --depth-scale), got {depth.dtype} values")
+            default_scale = 0.001
         else:
             raise CLIError(f"{path}: unsupported format; use .npy (metres) or 16-bit .png (mm)")
     except FileNotFoundError:
@@ -217,6 +384,14 @@ def read_depth_file(path):
         raise CLIError(f"cannot read depth file {path}: {exc}") from None
     if depth.ndim != 2:
         raise CLIError(f"{path}: expected one depth image (H, W), got shape {depth.shape}")
+    if not (np.issubdtype(depth.dtype, np.integer) or np.issubdtype(depth.dtype, np.floating)):
+        raise CLIError(f"{path}: expected depth numbers, got dtype {depth.dtype}")
+    scale = default_scale if depth_scale is None else depth_scale
+    depth = depth.astype(np.float32) * np.float32(scale)
+    try:
+        check_depth_images(depth[None], str(path))
+    except ValueError as exc:
+        raise _unit_error(exc) from None
     return depth
 
 
@@ -225,18 +400,69 @@ def _add_predict(subparsers):
         "predict", help="joints of one depth image as JSON",
         description="Predict the joints of a depth image (.npy in metres or 16-bit PNG in "
                     "millimetres) and write them as JSON; optionally draw an overlay PNG.")
-    p.add_argument("--model", required=True, help="model file written by `structpose train`")
+    p.add_argument("--model", required=True,
+                   help="model file written by `structpose train` (a pickle: loading it "
+                        "runs code, so load only files you trust)")
     p.add_argument("image", help="depth image: .npy (metres) or 16-bit .png (millimetres)")
     p.add_argument("--out", default=None, help="JSON output path (default: print)")
     p.add_argument("--overlay", default=None, help="also write a PNG with the skeleton drawn")
+    p.add_argument("--depth-scale", type=_depth_scale, default=None, metavar="METRES",
+                   help="metres per stored unit of the image (default: .npy 1 = metres, "
+                        "16-bit PNG 0.001 = millimetres)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing --out or --overlay file")
     p.set_defaults(run=_run_predict)
+
+
+def _check_output_paths(outputs, inputs, *, force=False):
+    """Refuse output paths that are inputs, each other, folders or (without force) exist.
+
+    Parameters
+    ----------
+    outputs, inputs : dict of option name -> path or None
+        E.g. ``{"--out": "joints.json"}`` and ``{"--model": "model.joblib"}``;
+        None entries are skipped.
+    force : bool
+        Allow replacing existing output files (never inputs).
+    """
+    import os
+    from pathlib import Path
+
+    def same(a, b):
+        if os.path.exists(a) and os.path.exists(b):
+            return os.path.samefile(a, b)
+        return os.path.realpath(a) == os.path.realpath(b)
+
+    seen = {name: path for name, path in inputs.items() if path is not None}
+    for name, path in outputs.items():
+        if path is None:
+            continue
+        for other, other_path in seen.items():
+            if same(path, other_path):
+                kind = "input" if other in inputs else "output"
+                raise CLIError(f"{name} {path}: is the same file as the {other} {kind}; "
+                               "choose another output path")
+        target = Path(path)
+        if target.is_dir():
+            raise CLIError(f"{name} {path}: is a folder, expected a file path")
+        if not target.parent.is_dir():
+            raise CLIError(f"{name} {path}: folder {target.parent} not found")
+        if target.exists() and not force:
+            raise CLIError(f"{name} {path}: exists; pass --force to overwrite it")
+        seen[name] = path
 
 
 def _run_predict(args):
     import json
+    from pathlib import Path
 
+    from .utils.io import atomic_write
+
+    # Before any work: a wrong output path must not cost a model load.
+    _check_output_paths({"--out": args.out, "--overlay": args.overlay},
+                       {"--model": args.model, "image": args.image}, force=args.force)
     model = load_model(args.model)
-    depth = read_depth_file(args.image)
+    depth = read_depth_file(args.image, args.depth_scale)
     joints = model.predict(depth[None])[0]
     skeleton = model.skeleton
     record = {"image": args.image, "units": {"u": "pixels", "v": "pixels", "depth": "metres"},
@@ -244,8 +470,7 @@ def _run_predict(args):
                          for name, j in zip(skeleton.names, joints)}}
     text = json.dumps(record, indent=2)
     if args.out:
-        with open(args.out, "w") as f:
-            f.write(text)
+        atomic_write(args.out, lambda tmp: Path(tmp).write_text(text + "\n"))
         print(f"wrote {args.out}")
     else:
         print(text)
@@ -253,7 +478,8 @@ def _run_predict(args):
         from .plotting import plot_pose
 
         ax = plot_pose(depth, joints, skeleton)
-        ax.figure.savefig(args.overlay, dpi=100, bbox_inches="tight")
+        atomic_write(args.overlay,
+                     lambda tmp: ax.figure.savefig(tmp, dpi=100, bbox_inches="tight"))
         print(f"wrote {args.overlay}")
 
 
@@ -276,7 +502,15 @@ _COMMANDS = [_add_demo, _add_train, _add_evaluate, _add_predict, _add_preview]
 
 
 def main(argv=None):
-    """Run the CLI; returns the process exit status."""
+    """Run the CLI; returns the process exit status.
+
+    0 on success; 2 with one line on stderr for errors a user can fix (bad
+    options, missing or unreadable files, data in the wrong units); 1 with
+    one line naming the exception type for anything else (e.g. a
+    :class:`~structpose.learners.qp.QPError` from the solver). ``structpose
+    --traceback COMMAND ...`` re-raises instead, for bug reports. Bad command
+    lines exit through argparse (``SystemExit(2)`` with the usage).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -284,9 +518,23 @@ def main(argv=None):
         return 0
     try:
         args.run(args)
-    except (CLIError, ValueError, TypeError, FileNotFoundError, ImportError, OSError) as exc:
+    except (CLIError, ValueError, TypeError, ImportError, OSError) as exc:
+        # What a user can fix: the command line, the files, the data.
         if args.traceback:
             raise
-        print(f"structpose {args.command}: error: {exc}", file=sys.stderr)
+        print(f"structpose {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except Exception as exc:
+        # Anything else (a QPError from the structured SVM's solver, a bug):
+        # still one line, with the type, and the way to the full story.
+        if args.traceback:
+            raise
+        print(f"structpose {args.command}: error: {type(exc).__name__}: {_one_line(exc)} "
+              "(run `structpose --traceback ...` for the full traceback)", file=sys.stderr)
+        return 1
     return 0
+
+
+def _one_line(exc):
+    text = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+    return text or type(exc).__name__

@@ -17,15 +17,13 @@ import hashlib
 import json
 import os
 import time
-import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
 
 from .datasets import make_depth_poses
-from .metrics import PAPER_THRESHOLDS, pdj_curve, pdj_score
+from .metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve, pdj_score
 from .skeleton import K2HGD
 
 __all__ = ["DemoConfig", "QUICK", "DEFAULT", "cached_depth_poses", "run_demo"]
@@ -33,31 +31,24 @@ __all__ = ["DemoConfig", "QUICK", "DEFAULT", "cached_depth_poses", "run_demo"]
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of one demo run.
+    """Sizes of one demo run, and the estimator parameters it changes.
 
-    The structured SVMs (a few hundred weights) learn from the first
-    ``n_structured`` training images; the networks from all of them.
+    ``params`` are nested ``StructPose`` parameters applied on top of the
+    defaults (the full demo changes none).
     """
 
     n_train: int
     n_test: int
-    n_structured: int
-    proposer_epochs: int
-    appearance_epochs: int
-    appearance_pairs: int
-    n_templates: int
-    max_cccp_iter: int
-    max_iter: int
+    params: tuple = ()
 
 
-DEFAULT = DemoConfig(n_train=1000, n_test=200, n_structured=300, proposer_epochs=20,
-                     appearance_epochs=4, appearance_pairs=16000, n_templates=10,
-                     max_cccp_iter=2, max_iter=20)
-"""The full demo (about 10 minutes on 2 CPU cores)."""
+DEFAULT = DemoConfig(n_train=1000, n_test=200)
+"""The full demo: ``StructPose`` with its defaults (about 10 minutes on 2 CPU cores)."""
 
-QUICK = DemoConfig(n_train=80, n_test=20, n_structured=60, proposer_epochs=2,
-                   appearance_epochs=1, appearance_pairs=1000, n_templates=4, max_cccp_iter=2,
-                   max_iter=5)
+QUICK = DemoConfig(n_train=80, n_test=20, params=(
+    ("proposer__n_epochs", 2), ("appearance__n_epochs", 1), ("appearance__n_pairs", 1000),
+    ("appearance__n_templates", 4), ("structure__max_samples", 60),
+    ("structure__max_iter", 5)))
 """``structpose demo --quick``: the same code path on small data (under a minute)."""
 
 
@@ -109,10 +100,11 @@ def _timed(fn, *args):
 
 
 def _table1(results):
-    header = ["method"] + [f"PDJ@{t:.2f}" for t in PAPER_THRESHOLDS] + ["average"]
+    header = ["method"] + [f"PDJ@{t:.2f}" for t in PAPER_THRESHOLDS] + ["average", "gross err."]
     lines = ["  ".join(f"{h:>14}" for h in header)]
     for name, row in results.items():
-        cells = [f"{100 * v:14.1f}" for v in row["pdj"]] + [f"{100 * row['average']:14.1f}"]
+        cells = [f"{100 * v:14.1f}" for v in row["pdj"]] + [
+            f"{100 * row['average']:14.1f}", f"{100 * row['gross_errors']:14.1f}"]
         lines.append(f"{name:>14}  " + "  ".join(cells))
     return "\n".join(lines)
 
@@ -126,14 +118,21 @@ def _table2(timing):
 
 def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random_state=0,
              n_jobs=None, verbose=1, config=None):
-    """Train the whole method on synthetic data and evaluate it on a hard test set.
+    """Train ``StructPose`` on synthetic data and evaluate it on a hard test set.
+
+    Table 1's "Full model" row is ``StructPose.predict`` of one fitted
+    estimator; the ablation rows reuse its fitted stages: the FCN's arg-max
+    (``proposer_.predict``), and clones of its structured stage refitted on
+    the same appearance features without pairwise terms ("FCN+MatchNet")
+    and on the heat feature alone for dense inference ("Dense PS").
 
     Parameters
     ----------
     out_dir : str or Path, default="structpose_report"
-        Report folder (created).
+        Report folder (created); it receives ``results.json``, the figures
+        and the fitted ``model.joblib`` (for ``structpose predict --model``).
     quick : bool, default=False
-        Use :data:`QUICK` sizes instead of :data:`DEFAULT`.
+        Use :data:`QUICK` instead of :data:`DEFAULT`.
     cache_dir : str or Path, default=None
         Where rendered datasets are cached (:func:`default_cache_dir`).
     random_state : int, default=0
@@ -148,14 +147,19 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     results : dict
         Everything written to ``results.json``.
     """
-    from .appearance import PartAppearance
-    from .estimators import PictorialStructureSVM
-    from .proposals import PartProposer
+    import joblib
+    from sklearn.base import clone
+
+    from .estimators import StructPose
+    from .utils.io import atomic_write
 
     config = config or (QUICK if quick else DEFAULT)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     say = print if verbose else (lambda *a, **k: None)
+    model = StructPose(random_state=random_state, n_jobs=n_jobs, verbose=verbose)
+    model = _with_params(model, dict(config.params))
+    model.check_params()
 
     say(f"structpose demo: {config.n_train} training images (normal), "
         f"{config.n_test} test images (hard)")
@@ -164,69 +168,62 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     X_test, y_test = cached_depth_poses(config.n_test, difficulty="hard",
                                         random_state=random_state + 1, cache_dir=cache_dir,
                                         n_jobs=n_jobs)
+    changed = ", ".join(f"{k}={v!r}" for k, v in config.params) or "none (the defaults)"
+    say(f"[1/3] StructPose(random_state={random_state}).fit(X, y); changed parameters: "
+        f"{changed}")
+    start = time.perf_counter()
+    model.fit(X, y)
+    t_fit = time.perf_counter() - start
+    structure = model.structure_
+    rounds = structure.learner_.rounds_
+    say("      duality gap per CCCP round: "
+        + ", ".join(f"{100 * r['relative_gap']:.2f} %" for r in rounds))
 
-    say("[1/4] training the FCN part proposer")
-    proposer = PartProposer(n_epochs=config.proposer_epochs, random_state=random_state,
-                            verbose=verbose)
-    _, t_fit_fcn = _timed(proposer.fit, X, y)
-    proposals = proposer.transform(X)
+    say("[2/3] ablations: the same stages, structured stage refitted without pairwise terms "
+        "and on the heat feature alone")
+    subset = model.structure_subset_
+    train_features = model.appearance_.transform(model.proposer_.transform(X[subset]))
+    unary_only = clone(structure).set_params(pairwise=False).fit(train_features, y[subset])
+    heat_only = clone(structure).set_params(unary_features=["heat"]).fit(train_features,
+                                                                         y[subset])
 
-    say("[2/4] training the two-tower appearance network")
-    appearance = PartAppearance(n_templates=config.n_templates,
-                                n_epochs=config.appearance_epochs,
-                                n_pairs=config.appearance_pairs, random_state=random_state,
-                                verbose=verbose)
-    _, t_fit_app = _timed(appearance.fit, proposals, y)
-    train_features = appearance.transform(proposals[:config.n_structured])
-    y_structured = y[:config.n_structured]
-
-    say("[3/4] training the structured SVMs (latent CCCP; iterations capped, so "
-        "convergence warnings are silenced)")
-    # At C = 0.01, 20 block-coordinate Frank-Wolfe passes per CCCP round leave
-    # a duality gap below 4 % (10 passes: about 10 %) and fit the 10-minute
-    # budget. C, the passes and the estimator's floors were chosen on a
-    # validation set of hard images, not on the test set.
-    common = dict(learner="frank_wolfe", C=0.01, max_cccp_iter=config.max_cccp_iter,
-                  max_iter=config.max_iter, n_jobs=n_jobs,
-                  random_state=random_state,
-                  verbose=max(verbose - 1, 0))
-    full = PictorialStructureSVM(**common)
-    unary_only = PictorialStructureSVM(pairwise=False, **common)
-    heat_only = PictorialStructureSVM(unary_features=["heat"], **common)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        _, t_fit_full = _timed(full.fit, train_features, y_structured)
-        unary_only.fit(train_features, y_structured)
-        heat_only.fit(train_features, y_structured)
-
-    say("[4/4] evaluating on the hard test set")
+    say("[3/3] evaluating on the hard test set")
     n = len(X_test)
-    fcn_pred, t_fcn = _timed(proposer.predict, X_test)
-    test_proposals, t_prop = _timed(proposer.transform, X_test)
-    test_features, t_app = _timed(appearance.transform, test_proposals)
-    full_pred, t_dp = _timed(full.predict, test_features)
+    full_pred, t_total = _timed(model.predict, X_test)
+    fcn_pred, t_fcn = _timed(model.proposer_.predict, X_test)
+    test_proposals, t_prop = _timed(model.proposer_.transform, X_test)
+    test_features, t_app = _timed(model.appearance_.transform, test_proposals)
+    _, t_dp = _timed(structure.predict, test_features)
     unary_pred = unary_only.predict(test_features)
     dense_pred, t_dense = _timed(heat_only.predict_dense, test_proposals)
 
     predictions = {"FCN": fcn_pred, "FCN+MatchNet": unary_pred, "Full model": full_pred,
                    "Dense PS": dense_pred}
-    results = {"config": asdict(config), "thresholds": list(PAPER_THRESHOLDS), "methods": {}}
+    results = {"config": {"n_train": config.n_train, "n_test": config.n_test,
+                          "random_state": random_state, "changed_parameters": dict(config.params)},
+               "thresholds": list(PAPER_THRESHOLDS), "methods": {}}
     for name, pred in predictions.items():
         _, pdj = pdj_curve(y_test, pred, PAPER_THRESHOLDS)
         results["methods"][name] = {
             "pdj": pdj.tolist(), "average": float(pdj.mean()),
+            "gross_errors": float(np.mean(normalised_errors(y_test, pred) > 0.2)),
             "per_joint_pdj@0.10": pdj_score(y_test, pred, threshold=0.1, per_joint=True).tolist()}
     timing = {
         "FCN heat maps + proposals": _per_image(t_prop, n),
         "appearance (two-tower)": _per_image(t_app, n),
         "structured inference (DP)": _per_image(t_dp, n),
-        "total (full model)": _per_image(t_prop + t_app + t_dp, n),
+        "total (StructPose.predict)": _per_image(t_total, n),
         "FCN arg-max alone": _per_image(t_fcn, n),
         "dense PS inference": _per_image(t_dense, n),
     }
     results["seconds_per_image"] = timing
-    results["training_seconds"] = {"proposer": t_fit_fcn, "appearance": t_fit_app,
-                                   "structured SVM (full)": t_fit_full}
+    results["training_seconds"] = {"StructPose.fit": t_fit}
+    results["structured_learner"] = {
+        "learner": str(structure.learner), "C": structure.C,
+        "n_training_images": int(structure.n_training_samples_),
+        "cccp_rounds": [{k: (float(v) if isinstance(v, (float, np.floating)) else v)
+                         for k, v in r.items()} for r in rounds],
+        "cccp_objective": structure.learner_.cccp_objective_.tolist()}
     results["joint_names"] = list(K2HGD.names)
 
     say("\nTable 1: PDJ (%) on the held-out hard synthetic set")
@@ -239,11 +236,25 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
                           for m, r in results["methods"].items())
         say(f"  {name:>14}: {cells}")
 
-    with open(out_dir / "results.json", "w") as f:
-        json.dump(results, f, indent=2)
+    atomic_write(out_dir / "results.json",
+                 lambda tmp: Path(tmp).write_text(json.dumps(results, indent=2) + "\n"))
+    atomic_write(out_dir / "model.joblib", lambda tmp: joblib.dump(model, tmp))
     _write_figures(out_dir, X_test, y_test, predictions)
-    say(f"\nreport written to {out_dir}/")
+    say(f"\nreport written to {out_dir}/ (the fitted model: {out_dir / 'model.joblib'})")
     return results
+
+
+def _with_params(model, params):
+    """``model`` with nested stage parameters set (the stages made explicit first)."""
+    from .appearance import PartAppearance
+    from .estimators import PictorialStructureSVM
+    from .proposals import PartProposer
+
+    if params:
+        model.set_params(proposer=PartProposer(), appearance=PartAppearance(),
+                         structure=PictorialStructureSVM())
+        model.set_params(**params)
+    return model
 
 
 def _write_figures(out_dir, X_test, y_test, predictions):

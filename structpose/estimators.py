@@ -1,69 +1,67 @@
 """The end-to-end estimators: :class:`PictorialStructureSVM` and :class:`StructPose`.
 
-``PictorialStructureSVM`` is the structured stage on :class:`~structpose.proposals.Proposals`;
-``StructPose`` composes the three stages (FCN proposals, appearance unaries,
-structured SVM) into one estimator on depth images.
+``PictorialStructureSVM`` is the structured stage on :class:`~structpose.candidates.Proposals`;
+``StructPose`` is a meta-estimator holding the three stages (FCN proposals,
+appearance unaries, structured SVM) as sub-estimators, tuned with nested
+parameter names (``structure__C``, ``proposer__n_epochs``).
 
-The structured model's coordinate frame
----------------------------------------
-Candidates arrive as ``(u, v, depth)``: pixels and metres. One set of
-deformation weights must serve people near and far from the camera, so the
-structured model works in a metric frame: with ``z_ref`` the person's depth
-(median of the parts' heat-map peak depths) and the camera's intrinsics,
-``x = (u - cx) z_ref / fx``, ``y = (v - cy) z_ref / fy`` and ``z = depth``,
-all in decimetres (:data:`MODEL_UNIT`) so that the QP sees features of order
-one. The per-image lateral scale is one number, so each part's 17x17 candidate
-window stays a regular grid (the inference engine's distance-transform path
-applies) and ``z`` stays exact.
-
-Candidates carry the depth of the *surface* seen at their pixel, labels the
-depth of the joint *centre* behind it. ``fit`` learns a per-part
-``depth_offset_`` (median of joint minus surface depth at the true joint pixel)
-that is subtracted from the true joints before the latent imputation and added
-back to predicted depths.
+The structured model works in the metric frame of
+:meth:`~structpose.camera.DepthCamera.to_model_frame` (decimetres, lateral
+scale set by the person's depth). Candidates carry the depth of the
+*surface* seen at their pixel, labels the depth of the joint *centre* behind
+it. ``fit`` learns a per-part ``depth_offset_`` (median of joint minus
+surface depth at the true joint pixel) that is subtracted from the true
+joints before the latent imputation and added back to predicted depths.
 """
+
+from pathlib import Path
 
 import numpy as np
 from sklearn.base import BaseEstimator, clone
+from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
-from .appearance import PartAppearance
-from .camera import KINECT_V2_HALF, DepthCamera
+from .camera import KINECT_V2_HALF, MODEL_UNIT, DepthCamera
+from .candidates import check_proposals, read_depth, subgrid_offsets
 from .inference import dense_max_sum
-from .learners import FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM, SubgradientSSVM
+from .learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
+                       SubgradientSSVM)
 from .learners.base import BaseSSVM
 from .learners.latent import LatentSSVM
 from .metrics import PAPER_THRESHOLDS, average_pdj_score
 from .models import PictorialStructure
-from .proposals import PartProposer, check_proposals, read_depth, subgrid_offsets
 from .skeleton import K2HGD, Skeleton
-from .utils.validation import (check_consistent_samples, check_depth_images, check_joints,
+from .utils.validation import (check_bool, check_choice, check_consistent_samples,
+                               check_depth_images, check_joints, check_joints_against_images,
                                check_positive)
 
-__all__ = ["PictorialStructureSVM", "StructPose", "MODEL_UNIT", "LEARNERS"]
+__all__ = ["PictorialStructureSVM", "StructPose", "LEARNERS"]
 
-MODEL_UNIT = 0.1
-"""Metres per unit of the structured model's coordinate frame (decimetres)."""
-
-LEARNERS = {"one_slack": OneSlackSSVM, "n_slack": NSlackSSVM,
+LEARNERS = {"dual_cd": DualCoordinateSSVM, "n_slack": NSlackSSVM, "one_slack": OneSlackSSVM,
             "frank_wolfe": FrankWolfeSSVM, "subgradient": SubgradientSSVM}
 """Names accepted by ``PictorialStructureSVM(learner=...)``."""
 
+_NAMED_TOL = 0.01
+"""``tol`` of a named learner when ``PictorialStructureSVM(tol=None)``: a 1 % duality gap."""
 
-def _person_depth(proposals):
-    """(n_samples,) reference depth of each image: median of the parts' peak depths, metres."""
-    return np.median(proposals.peaks[..., 2], axis=1)
+_LOSSES = ("distance", "hamming", "binarised_mse")
+_INFERENCE = ("auto", "matrix", "grid")
 
 
-def _to_model_frame(uvz, person_depth, camera):
-    """Map ``(u, v, depth)`` of shape (N, ...) to the model frame (see module docstring)."""
-    shape = (-1,) + (1,) * (uvz.ndim - 2)
-    z_ref = person_depth.reshape(shape)
-    out = np.empty(uvz.shape)
-    out[..., 0] = (uvz[..., 0] - camera.cx) * z_ref / camera.fx
-    out[..., 1] = (uvz[..., 1] - camera.cy) * z_ref / camera.fy
-    out[..., 2] = uvz[..., 2]
-    return out / MODEL_UNIT
+def training_subset(n_samples, max_samples, random_state):
+    """Sorted indices of the images the structured stage learns from.
+
+    All ``n_samples`` when ``max_samples`` is None or not smaller; otherwise
+    ``max_samples`` of them drawn without replacement by ``random_state``.
+
+    Returns
+    -------
+    indices : int ndarray of shape (min(n_samples, max_samples),)
+    """
+    if max_samples is None or n_samples <= max_samples:
+        return np.arange(n_samples)
+    rng = check_random_state(random_state)
+    return np.sort(rng.choice(n_samples, size=max_samples, replace=False))
 
 
 class PictorialStructureSVM(BaseEstimator):
@@ -86,27 +84,18 @@ class PictorialStructureSVM(BaseEstimator):
     Parameters
     ----------
     skeleton : Skeleton, default=K2HGD
-    learner : {"one_slack", "n_slack", "frank_wolfe", "subgradient"} or BaseSSVM, default="one_slack"
-        The convex solver inside CCCP (all share one objective; how fast
-        they converge depends on ``C``, see below). On 300 synthetic images
-        at C = 0.01, 20 Frank-Wolfe passes (about 40 s) reached a relative
-        duality gap of 3 %, while 100 1-slack rounds (40 s) found no point
-        below the starting objective (gap 30 %); the demo uses Frank-Wolfe.
-        An instance is cloned, its ``model`` replaced, and ``C``/``max_iter``/
-        ``tol``/``n_jobs``/``random_state``/``verbose`` of this estimator are
-        *not* applied to it.
+    learner : str or BaseSSVM, default="dual_cd"
+        The convex solver inside CCCP, a name of :data:`LEARNERS` or an
+        instance. All minimise one objective; the default is the one that
+        certifies a 1 % duality gap fastest on the pose problem
+        (``benchmarks/RESULTS.md``). An instance is cloned and its ``model``
+        and ``C`` are replaced by this estimator's; its other settings are
+        kept unless ``max_iter``/``tol``/``n_jobs``/``random_state`` are given here.
     C : float, default=0.01
         Regularisation: the objective is ``0.5 ||w||^2 + C sum_i xi_i``. The
         joint-feature differences of 289-candidate proposals have norms of
-        about 20 against losses <= 1, so C = 1 is close to a hard margin: at
-        C = 1, 20 Frank-Wolfe passes on 300 images found no point below the
-        starting point's objective (relative duality gap 97 %), while at
-        C = 0.01 10 passes left a gap of about 10 %. Validation average PDJ
-        (hard synthetic images): 50.3 at C = 0.01 against 48.8 at C = 0.1 and
-        1 (``min_heat_weight=0.1``); 50.7 at C = 0.01 against 50.2 at 0.02
-        (``min_heat_weight=0.2``).
-    qp_solver : str, default="osqp"
-        QP backend of the cutting-plane learners (ignored by the others).
+        about 20 against losses <= 1, so C near 1 is close to a hard margin;
+        0.01 was best on the validation set (``benchmarks/RESULTS.md``).
     loss : {"distance", "hamming", "binarised_mse"}, default="distance"
         Task loss: per-joint truncated squared distance ``min(d^2/s^2, 1)``,
         Hamming fraction of parts off the reference candidate, or the paper's
@@ -126,34 +115,36 @@ class PictorialStructureSVM(BaseEstimator):
     pairwise : bool, default=True
         ``False`` drops the deformation terms: each part then takes its best
         unary candidate (the paper's "FCN + MatchNet" ablation).
-    unary_features : sequence of str, default=None
+    unary_features : list of str, default=None
         Names of the proposal features to use (``None``: all; ``["heat"]`` uses
         the FCN score alone). Proposals without features provide ``"heat"``.
     min_deformation : float or None, default=0.001
         Lower bound on the quadratic deformation weights (convex deformation),
-        per squared decimetre. Measured on a validation set of hard synthetic
-        images, 0.01 was stronger than the pose variety supports (most edges
-        sat at the bound; PDJ 21.1 / 42.3 / 51.2 / 58.2 against 24.6 / 44.6 /
-        54.6 / 60.6 with 0.001).
+        per squared decimetre; stronger bounds impose more of the mean pose
+        than the pose variety supports.
     min_heat_weight : float or None, default=0.2
         Lower bound on each part's weight of the ``"heat"`` feature; the other
         unary features (match probabilities) get weights >= 0. Unary features
         are evidence for the part, so their weights should not be negative;
         without a positive floor on the FCN score, the hinge loss drives the
         heat weight of the parts the FCN often misses (wrists, hands) to about
-        0 and even below, and the part then takes an arbitrary candidate
-        (measured: one of 19 parts at -0.018 after 10 Frank-Wolfe passes).
-        The floor also keeps some of the FCN's robustness to gross errors,
-        which the learned match weights trade for precision (at C = 0.01,
-        validation PDJ@0.20 of 64.8, 66.1 and 66.3 with floors 0, 0.2 and 0.4;
-        average 50.1, 50.7, 49.8). None: unbounded unary weights.
+        0, and the part then takes an arbitrary candidate. None: unbounded
+        unary weights.
     max_cccp_iter : int, default=5
+        Maximum CCCP rounds (imputation, then a convex solve); CCCP stops
+        earlier when the objective decreases by less than 0.1 % (on the pose
+        problem after 4 rounds).
     max_iter : int, default=None
-        Iterations of the inner learner per CCCP round; ``None`` keeps the
-        learner's own default (1000 for the cutting-plane learners, 200 passes
-        for Frank-Wolfe and subgradient).
-    tol : float, default=1e-3
-        Tolerance of the inner learner.
+        Iteration limit of the inner learner per CCCP round; None keeps the
+        learner's own (for a name: the learner class's default).
+    tol : float, default=None
+        Relative duality gap at which each CCCP round's solve stops; None
+        means 0.01 for a named learner and the instance's own ``tol``.
+    max_samples : int or None, default=300
+        The structured SVM (a few hundred weights) learns from at most this
+        many images, drawn without replacement by ``random_state``; its cost
+        grows linearly with them while its accuracy stops improving. None:
+        all images.
     inference : {"auto", "matrix", "grid"}, default="auto"
         DP message method (see :func:`~structpose.inference.tree_max_sum`).
     refine : bool, default=True
@@ -166,6 +157,7 @@ class PictorialStructureSVM(BaseEstimator):
     n_jobs : int, default=None
         Parallel oracle calls (joblib).
     random_state : int, RandomState instance or None, default=None
+        The subset of ``max_samples`` images and the learner's sample orders.
     verbose : int, default=0
 
     Attributes
@@ -173,7 +165,8 @@ class PictorialStructureSVM(BaseEstimator):
     model_ : PictorialStructure
         The bound structured model.
     learner_ : LatentSSVM
-        The fitted CCCP learner (``cccp_objective_``, ``latent_``, history).
+        The fitted CCCP learner; ``learner_.rounds_`` holds each round's
+        certified relative duality gap.
     coef_ : ndarray of shape (n_parts * n_features + (n_parts - 1) * 6,)
     unary_coef_ : ndarray of shape (n_parts, n_features)
     deformation_ : ndarray of shape (n_parts - 1, 6)
@@ -185,19 +178,18 @@ class PictorialStructureSVM(BaseEstimator):
         subtracted from every candidate, so deformations are measured from
         the mean pose.
     feature_names_ : list of str
+    n_training_samples_ : int
+        Images the structured SVM learned from (at most ``max_samples``).
     """
 
-    def __init__(self, skeleton=K2HGD, *, learner="one_slack", C=0.01, qp_solver="osqp",
-                 loss="distance", tau=0.2, loss_scale=0.1, loss_dims=2, latent_radius=0.05,
-                 pairwise=True,
+    def __init__(self, skeleton=K2HGD, *, learner="dual_cd", C=0.01, loss="distance", tau=0.2,
+                 loss_scale=0.1, loss_dims=2, latent_radius=0.05, pairwise=True,
                  unary_features=None, min_deformation=0.001, min_heat_weight=0.2,
-                 max_cccp_iter=5, max_iter=None,
-                 tol=1e-3, inference="auto", refine=True, camera=None, n_jobs=None,
-                 random_state=None, verbose=0):
+                 max_cccp_iter=5, max_iter=None, tol=None, max_samples=300, inference="auto",
+                 refine=True, camera=None, n_jobs=None, random_state=None, verbose=0):
         self.skeleton = skeleton
         self.learner = learner
         self.C = C
-        self.qp_solver = qp_solver
         self.loss = loss
         self.tau = tau
         self.loss_scale = loss_scale
@@ -210,6 +202,7 @@ class PictorialStructureSVM(BaseEstimator):
         self.max_cccp_iter = max_cccp_iter
         self.max_iter = max_iter
         self.tol = tol
+        self.max_samples = max_samples
         self.inference = inference
         self.refine = refine
         self.camera = camera
@@ -217,18 +210,62 @@ class PictorialStructureSVM(BaseEstimator):
         self.random_state = random_state
         self.verbose = verbose
 
-    # -- helpers ------------------------------------------------------------------
-    def _camera(self, proposals):
-        """The camera of ``proposals``' images (checked against their size)."""
+    # -- validation ---------------------------------------------------------------
+    def _check_params(self):
+        """Validate every parameter (cheap: no data; ``StructPose`` calls it before training)."""
+        if not isinstance(self.skeleton, Skeleton):
+            raise TypeError(f"skeleton must be a Skeleton, got {type(self.skeleton).__name__}")
+        if not isinstance(self.learner, BaseSSVM):
+            if not isinstance(self.learner, str) or self.learner not in LEARNERS:
+                raise ValueError(f"learner must be one of {sorted(LEARNERS)} or a BaseSSVM "
+                                 f"instance, got {self.learner!r}")
+        check_positive(self.C, "C")
+        check_choice(self.loss, "loss", _LOSSES)
+        check_positive(self.tau, "tau")
+        check_positive(self.loss_scale, "loss_scale")
+        if self.loss_dims not in (2, 3) or isinstance(self.loss_dims, bool):
+            raise ValueError(f"loss_dims must be 2 or 3, got {self.loss_dims!r}")
+        check_positive(self.latent_radius, "latent_radius", allow_zero=True)
+        check_bool(self.pairwise, "pairwise")
+        check_bool(self.refine, "refine")
+        if self.unary_features is not None:
+            if isinstance(self.unary_features, str) or not all(
+                    isinstance(f, str) for f in self.unary_features):
+                raise TypeError(f"unary_features must be a list of feature names, e.g. "
+                                f"['heat'], got {self.unary_features!r}")
+            if not len(self.unary_features):
+                raise ValueError("unary_features must name at least one feature")
+        for name in ("min_deformation", "min_heat_weight"):
+            if getattr(self, name) is not None:
+                check_positive(getattr(self, name), name, allow_zero=True)
+        check_positive(self.max_cccp_iter, "max_cccp_iter", integer=True)
+        if self.max_iter is not None:
+            check_positive(self.max_iter, "max_iter", integer=True)
+        if self.tol is not None:
+            check_positive(self.tol, "tol", allow_zero=True)
+        if self.max_samples is not None:
+            check_positive(self.max_samples, "max_samples", integer=True)
+        check_choice(self.inference, "inference", _INFERENCE)
+        if self.camera is not None and not isinstance(self.camera, DepthCamera):
+            raise TypeError(f"camera must be a DepthCamera, got {type(self.camera).__name__}")
+        self._make_learner(PictorialStructure(self.skeleton))._check_params()
+
+    def check_image_shape(self, image_shape):
+        """The camera in use, after checking that it describes ``(height, width)`` images.
+
+        Returns
+        -------
+        camera : DepthCamera
+            ``camera``, or :data:`~structpose.camera.KINECT_V2_HALF` when None.
+        """
         camera = KINECT_V2_HALF if self.camera is None else self.camera
-        if not isinstance(camera, DepthCamera):
-            raise TypeError(f"camera must be a DepthCamera, got {type(camera).__name__}")
-        if proposals.depth.shape[1:] != camera.image_shape:
+        if tuple(image_shape) != camera.image_shape:
             raise ValueError(
-                f"the images are {proposals.depth.shape[1:]} (height, width) but the camera is "
+                f"the images are {tuple(image_shape)} (height, width) but the camera is "
                 f"{camera.image_shape}; pass camera=DepthCamera(...) for this image size")
         return camera
 
+    # -- helpers ------------------------------------------------------------------
     def _features(self, proposals):
         """Selected unary features (N, K, n, d) and their names."""
         if proposals.features is None:
@@ -237,51 +274,36 @@ class PictorialStructureSVM(BaseEstimator):
             features, names = proposals.features, list(proposals.feature_names)
         if self.unary_features is None:
             return features, names
-        wanted = [str(f) for f in self.unary_features]
+        wanted = list(self.unary_features)
         missing = [f for f in wanted if f not in names]
-        if missing or not wanted:
+        if missing:
             raise ValueError(f"unary_features {wanted} must name features of the proposals "
                              f"({names}); missing {missing}")
         return features[..., [names.index(f) for f in wanted]], wanted
 
-    def _model_inputs(self, proposals):
+    def _model_inputs(self, proposals, anchors):
         features, names = self._features(proposals)
-        positions = _to_model_frame(proposals.positions, _person_depth(proposals),
-                                    self._camera(proposals))
-        return (positions - self.anchors_[:, None, :], features), names
+        camera = self.check_image_shape(proposals.depth.shape[1:])
+        positions = camera.to_model_frame(proposals.positions, proposals.person_depth)
+        return (positions - anchors[:, None, :], features), names
 
-    def _min_unary(self):
+    def _min_unary(self, feature_names):
         """Per-feature lower bounds of the unary weights (see ``min_heat_weight``)."""
         if self.min_heat_weight is None:
             return None
-        check_positive(self.min_heat_weight, "min_heat_weight", allow_zero=True)
         return np.array([self.min_heat_weight if name == "heat" else 0.0
-                         for name in self.feature_names_])
+                         for name in feature_names])
 
     def _make_learner(self, model):
+        overrides = {k: v for k, v in dict(max_iter=self.max_iter, tol=self.tol,
+                                           n_jobs=self.n_jobs,
+                                           random_state=self.random_state).items()
+                     if v is not None}
         if isinstance(self.learner, BaseSSVM):
-            return clone(self.learner).set_params(model=model)
-        if self.learner not in LEARNERS:
-            raise ValueError(f"learner must be one of {sorted(LEARNERS)} or a BaseSSVM "
-                             f"instance, got {self.learner!r}")
-        params = dict(C=self.C, tol=self.tol, n_jobs=self.n_jobs,
-                      random_state=self.random_state, verbose=max(self.verbose - 1, 0))
-        if self.max_iter is not None:
-            params["max_iter"] = self.max_iter
-        if self.learner in ("one_slack", "n_slack"):
-            params["qp_solver"] = self.qp_solver
-        return LEARNERS[self.learner](model, **params)
-
-    def _check_params(self):
-        if not isinstance(self.skeleton, Skeleton):
-            raise TypeError(f"skeleton must be a Skeleton, got {type(self.skeleton).__name__}")
-        check_positive(self.C, "C")
-        check_positive(self.loss_scale, "loss_scale")
-        check_positive(self.latent_radius, "latent_radius", allow_zero=True)
-        check_positive(self.max_cccp_iter, "max_cccp_iter", integer=True)
-        for name in ("pairwise", "refine"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
+            return clone(self.learner).set_params(model=model, C=self.C, **overrides)
+        overrides.setdefault("tol", _NAMED_TOL)
+        return LEARNERS[self.learner](model, C=self.C, verbose=max(self.verbose - 1, 0),
+                                      **overrides)
 
     # -- estimator API --------------------------------------------------------------
     def fit(self, proposals, joints):
@@ -302,34 +324,41 @@ class PictorialStructureSVM(BaseEstimator):
         proposals = check_proposals(proposals)
         joints = check_joints(joints, self.skeleton.n_joints, "joints")
         check_consistent_samples(proposals=proposals, joints=joints)
+        check_joints_against_images(joints, proposals.depth, "joints", X_name="proposals.depth")
         if proposals.n_parts != self.skeleton.n_joints:
             raise ValueError(f"proposals have {proposals.n_parts} parts, the skeleton "
                              f"{self.skeleton.n_joints}")
-        person = _person_depth(proposals)
+        camera = self.check_image_shape(proposals.depth.shape[1:])
+        subset = training_subset(len(proposals), self.max_samples, self.random_state)
+        proposals, joints = proposals[subset], joints[subset]
+        person = proposals.person_depth
         surface = read_depth(proposals.depth, joints[..., :2], person)
-        self.depth_offset_ = np.median(joints[..., 2] - surface, axis=0)
+        depth_offset = np.median(joints[..., 2] - surface, axis=0)
         corrected = joints.copy()
-        corrected[..., 2] -= self.depth_offset_
-        Z = _to_model_frame(corrected, person, self._camera(proposals))
+        corrected[..., 2] -= depth_offset
+        Z = camera.to_model_frame(corrected, person)
         # Per-part anchors make every edge's offset zero-mean, so that the
         # deformation weights stay small (the regulariser would otherwise
         # pay for encoding the mean limb offsets in the linear terms).
         root = self.skeleton.root
-        self.anchors_ = np.mean(Z - Z[:, root:root + 1], axis=0)
-        Z = Z - self.anchors_
-        X, self.feature_names_ = self._model_inputs(proposals)
-
+        anchors = np.mean(Z - Z[:, root:root + 1], axis=0)
+        X, feature_names = self._model_inputs(proposals, anchors)
         model = PictorialStructure(
             self.skeleton, loss=self.loss, tau=self.tau, scale=self.loss_scale / MODEL_UNIT,
             loss_dims=self.loss_dims,
             min_deformation=self.min_deformation if self.pairwise else None,
-            min_unary=self._min_unary(),
+            min_unary=self._min_unary(feature_names),
             latent_radius=self.latent_radius / MODEL_UNIT, pairwise=self.pairwise,
             method=self.inference)
-        self.learner_ = LatentSSVM(self._make_learner(model), max_cccp_iter=self.max_cccp_iter,
-                                   verbose=self.verbose).fit(X, Z)
-        self.model_ = self.learner_.model_
-        self.coef_ = self.learner_.coef_
+        learner = LatentSSVM(self._make_learner(model), max_cccp_iter=self.max_cccp_iter,
+                             verbose=self.verbose).fit(X, Z - anchors)
+        # assigned only now: a failed fit leaves a fitted estimator as it was
+        self.depth_offset_, self.anchors_ = depth_offset, anchors
+        self.feature_names_ = feature_names
+        self.n_training_samples_ = len(subset)
+        self.learner_ = learner
+        self.model_ = learner.model_
+        self.coef_ = learner.coef_
         self.unary_coef_, self.deformation_ = (a.copy() for a in
                                                self.model_.split_weights(self.coef_))
         return self
@@ -338,7 +367,7 @@ class PictorialStructureSVM(BaseEstimator):
         """Validated model inputs of fitted-compatible proposals."""
         check_is_fitted(self, "coef_")
         proposals = check_proposals(proposals)
-        X, names = self._model_inputs(proposals)
+        X, names = self._model_inputs(proposals, self.anchors_)
         if names != self.feature_names_:
             raise ValueError(f"proposals carry features {names}, the model was fitted on "
                              f"{self.feature_names_}")
@@ -408,25 +437,24 @@ class PictorialStructureSVM(BaseEstimator):
         if proposals.heatmaps is None:
             raise ValueError("proposals carry no heat maps; use PartProposer(keep_heatmaps=True)")
         check_positive(depth_step, "depth_step")
-        camera = self._camera(proposals)
+        camera = self.check_image_shape(proposals.depth.shape[1:])
         maps = np.asarray(proposals.heatmaps, dtype=np.float64)
         n, k, h, w = maps.shape
         stride, offset = proposals.heatmap_stride, proposals.heatmap_offset
         rows, cols = np.mgrid[0:h, 0:w]
         cell_uv = np.stack([offset + stride * cols, offset + stride * rows], axis=-1)
-        person = _person_depth(proposals)
+        person = proposals.person_depth
         cell_depth = read_depth(proposals.depth, np.broadcast_to(cell_uv, (n, h, w, 2)), person)
         unary = maps * self.unary_coef_[None, :, 0, None, None]
         joints = np.empty((n, k, 3))
         for i in range(n):
             # One call per image: the metric pitch of the cells depends on the person's depth.
-            scale = person[i] / MODEL_UNIT
+            size_u, size_v = camera.model_pixel_size(person[i])
+            origin = camera.to_model_frame(np.array([[[offset, offset, 1.0]]]), person[i:i + 1])
             cells, _ = dense_max_sum(
                 unary[i:i + 1], cell_depth[i:i + 1] / MODEL_UNIT, self.deformation_,
-                self.skeleton, cell_size=(stride * scale / camera.fx, stride * scale / camera.fy),
-                origin=((offset - camera.cx) * scale / camera.fx,
-                        (offset - camera.cy) * scale / camera.fy),
-                depth_step=depth_step / MODEL_UNIT)
+                self.skeleton, cell_size=(stride * size_u, stride * size_v),
+                origin=tuple(origin[0, 0, :2]), depth_step=depth_step / MODEL_UNIT)
             r, c = cells[0, :, 0], cells[0, :, 1]
             joints[i, :, 0] = offset + stride * c
             joints[i, :, 1] = offset + stride * r
@@ -442,96 +470,143 @@ class PictorialStructureSVM(BaseEstimator):
 class StructPose(BaseEstimator):
     """The whole method in one estimator: depth images in, joints out.
 
-    ``fit(X, y)`` follows the paper's Algorithm 1 on CPU or GPU: train the
-    FCN part proposer, turn its heat maps into proposals, train the two-tower
+    A meta-estimator of three stages, each a scikit-learn estimator of its
+    own: ``proposer`` (FCN heat maps to candidate windows), ``appearance``
+    (two-tower unary features) and ``structure`` (the latent structural SVM
+    over the candidates). ``fit(X, y)`` follows the paper's Algorithm 1 on
+    CPU or GPU: train the FCN, turn its heat maps into proposals, train the
     appearance network on them, then learn the structured SVM on the
-    appearance features. With ``n_rounds > 1`` the stages are cascaded
-    through inference: each further round re-centres every part's candidate
-    window on the previous round's structured estimate (so the DP result
-    feeds the next round's proposals) and learns a new structured SVM on
-    them; prediction runs the same cascade.
+    appearance features of ``structure.max_samples`` of the images. The
+    stages are cloned in ``fit`` and tuned with nested names, e.g.
+    ``StructPose().set_params(structure__C=0.1, proposer__n_epochs=10)``.
+
+    With ``n_rounds > 1`` the stages are cascaded through inference: each
+    further round re-centres every part's candidate window on the previous
+    round's structured estimate and learns a new structured SVM on them;
+    prediction runs the same cascade.
+
+    ``fit`` validates every parameter of every stage, the camera against the
+    image size and the skeletons against each other before any training, and
+    assigns its fitted state only when every stage succeeded: a failed fit
+    leaves a fitted estimator as it was.
 
     Parameters
     ----------
     proposer : PartProposer, default=None
-        First stage (cloned); ``None``: ``PartProposer(random_state=random_state)``.
+        First stage; ``None``: ``PartProposer()``.
     appearance : PartAppearance, default=None
-        Second stage (cloned); ``None``: ``PartAppearance(random_state=random_state)``.
-    skeleton : Skeleton, default=K2HGD
-        The parts; a given ``proposer`` must use the same skeleton.
-    C, learner, qp_solver, loss, tau, loss_dims, min_deformation, min_heat_weight, \
-    max_cccp_iter, max_iter, pairwise, inference, refine, camera
-        Parameters of the structured stage, see :class:`PictorialStructureSVM`.
+        Second stage; ``None``: ``PartAppearance()``.
+    structure : PictorialStructureSVM, default=None
+        Third stage; ``None``: ``PictorialStructureSVM()``. Its skeleton must
+        be the proposer's.
     n_rounds : int, default=1
         Rounds of the cascade (see above).
+    memory : str, Path, joblib.Memory or None, default=None
+        Cache of the fitted networks (as in ``sklearn.pipeline.Pipeline``):
+        a fit with the same data and the same proposer/appearance parameters
+        loads them instead of training again, e.g. after an interrupted
+        structured stage, or in a grid search over ``structure__`` parameters.
+        A path names the cache folder. None: no cache.
     n_jobs : int, default=None
+        Given to stages whose ``n_jobs`` is None.
     random_state : int, RandomState instance or None, default=None
-        Seeds the stages created by default.
+        Given to stages whose ``random_state`` is None.
     verbose : int, default=0
+        Given to stages whose ``verbose`` is 0; progress bars when > 0.
 
     Attributes
     ----------
     proposer_ : PartProposer
     appearance_ : PartAppearance
+    structure_ : PictorialStructureSVM
+        The last round's structured stage; ``structure_.learner_.rounds_``
+        holds each CCCP round's certified duality gap.
     structures_ : list of PictorialStructureSVM
-        One structured model per round.
+        One structured stage per round.
+    structure_subset_ : int ndarray of shape (n_structured,)
+        Indices of the training images the structured stages learned from.
     image_shape_ : tuple of int
         ``(height, width)`` of the training images; ``predict`` requires it.
     """
 
-    def __init__(self, proposer=None, appearance=None, *, skeleton=K2HGD, C=0.01,
-                 learner="one_slack", qp_solver="osqp", loss="distance", tau=0.2, loss_dims=2,
-                 min_deformation=0.001, min_heat_weight=0.2, max_cccp_iter=5, max_iter=None,
-                 pairwise=True, inference="auto", refine=True, camera=None, n_rounds=1,
-                 n_jobs=None, random_state=None, verbose=0):
+    def __init__(self, proposer=None, appearance=None, structure=None, *, n_rounds=1,
+                 memory=None, n_jobs=None, random_state=None, verbose=0):
         self.proposer = proposer
         self.appearance = appearance
-        self.skeleton = skeleton
-        self.C = C
-        self.learner = learner
-        self.qp_solver = qp_solver
-        self.loss = loss
-        self.tau = tau
-        self.loss_dims = loss_dims
-        self.min_deformation = min_deformation
-        self.min_heat_weight = min_heat_weight
-        self.max_cccp_iter = max_cccp_iter
-        self.max_iter = max_iter
-        self.pairwise = pairwise
-        self.inference = inference
-        self.refine = refine
-        self.camera = camera
+        self.structure = structure
         self.n_rounds = n_rounds
+        self.memory = memory
         self.n_jobs = n_jobs
         self.random_state = random_state
         self.verbose = verbose
 
-    def _proposer(self):
-        if self.proposer is None:
-            return PartProposer(self.skeleton, random_state=self.random_state,
-                                verbose=self.verbose)
-        if self.proposer.skeleton != self.skeleton:
-            raise ValueError(f"proposer.skeleton ({self.proposer.skeleton!r}) differs from "
-                             f"skeleton ({self.skeleton!r})")
-        return clone(self.proposer)
+    def _stages(self):
+        """Unfitted clones of the three stages, with this estimator's shared settings."""
+        from .appearance import PartAppearance
+        from .proposals import PartProposer
 
-    def _appearance(self):
-        if self.appearance is None:
-            return PartAppearance(random_state=self.random_state, verbose=self.verbose)
-        return clone(self.appearance)
+        stages = []
+        for name, default in (("proposer", PartProposer), ("appearance", PartAppearance),
+                              ("structure", PictorialStructureSVM)):
+            given = getattr(self, name)
+            if given is not None and not isinstance(given, default):
+                raise TypeError(f"{name} must be a {default.__name__}, got "
+                                f"{type(given).__name__}")
+            stage = default() if given is None else clone(given)
+            params = stage.get_params(deep=False)
+            # (name, value, the stage's "not set" value)
+            shared = {k: v for k, v, unset in (("n_jobs", self.n_jobs, None),
+                                               ("random_state", self.random_state, None),
+                                               ("verbose", self.verbose, 0))
+                      if k in params and params[k] is unset and v is not unset
+                      and not (unset == 0 and not v)}
+            stages.append(stage.set_params(**shared))
+        return stages
 
-    def _structure(self):
-        return PictorialStructureSVM(
-            self.skeleton, C=self.C, learner=self.learner, qp_solver=self.qp_solver, loss=self.loss,
-            tau=self.tau, loss_dims=self.loss_dims, min_deformation=self.min_deformation,
-            min_heat_weight=self.min_heat_weight, max_cccp_iter=self.max_cccp_iter,
-            max_iter=self.max_iter, pairwise=self.pairwise, inference=self.inference,
-            refine=self.refine, camera=self.camera,
-            n_jobs=self.n_jobs, random_state=self.random_state, verbose=self.verbose)
+    def check_params(self):
+        """Validate the parameters of this estimator and of every stage (no data, no training).
+
+        ``fit`` calls it first; a caller that must load data before fitting
+        (the command line) calls it earlier, so that a bad value fails in
+        seconds.
+
+        Returns
+        -------
+        stages : tuple
+            Unfitted clones ``(proposer, appearance, structure)`` with the
+            shared settings applied.
+        """
+        check_positive(self.n_rounds, "n_rounds", integer=True)
+        if self.memory is not None and not isinstance(self.memory, (str, Path)) \
+                and not hasattr(self.memory, "cache"):
+            raise TypeError(f"memory must be a folder path or a joblib.Memory, got "
+                            f"{type(self.memory).__name__}")
+        proposer, appearance, structure = self._stages()
+        proposer._check_params()
+        appearance._check_params()
+        structure._check_params()
+        if proposer.skeleton != structure.skeleton:
+            raise ValueError(f"structure.skeleton ({structure.skeleton!r}) differs from "
+                             f"proposer.skeleton ({proposer.skeleton!r}); set both")
+        return proposer, appearance, structure
+
+    def _check_fit_inputs(self, X, y):
+        """Validated ``(X, y, stages)``; raises before any training on a bad parameter."""
+        proposer, appearance, structure = self.check_params()
+        X = check_depth_images(X, "X")
+        y = check_joints(y, proposer.skeleton.n_joints, "y")
+        check_consistent_samples(X=X, y=y)
+        check_joints_against_images(y, X, "y")
+        structure.check_image_shape(X.shape[1:])
+        proposer._check_window(X.shape[1:])
+        if len(X) < appearance.n_templates:
+            raise ValueError(f"appearance__n_templates={appearance.n_templates} needs at least "
+                             f"as many training images, got {len(X)}")
+        return X, y, (proposer, appearance, structure)
 
     def _check_X(self, X):
         X = check_depth_images(X, "X")
-        if hasattr(self, "image_shape_") and X.shape[1:] != self.image_shape_:
+        if X.shape[1:] != self.image_shape_:
             raise ValueError(f"X has images of shape {X.shape[1:]}, the model was trained on "
                              f"{self.image_shape_}; resize them (and their camera) first")
         return X
@@ -550,26 +625,40 @@ class StructPose(BaseEstimator):
         -------
         self
         """
-        check_positive(self.n_rounds, "n_rounds", integer=True)
-        self.__dict__.pop("image_shape_", None)  # a refit accepts any image size
-        X = self._check_X(X)
-        check_consistent_samples(X=X, y=y)
-        y = check_joints(y, self.skeleton.n_joints, "y")
-        self.proposer_ = self._proposer().fit(X, y)
-        proposals = self.proposer_.transform(X)
-        self.appearance_ = self._appearance().fit(proposals, y)
-        self.structures_ = []
+        X, y, (proposer, appearance, structure) = self._check_fit_inputs(X, y)
+        fit_stage = _stage_fitter(self.memory)
+        proposer = fit_stage(proposer, X, y)
+        proposals = proposer.transform(X)
+        appearance = fit_stage(appearance, proposals, y)
+        subset = training_subset(len(X), structure.max_samples, structure.random_state)
+        X_s, y_s = X[subset], y[subset]
+        proposals = proposals[subset]
+        structures = []
         for _ in range(self.n_rounds):
-            if self.structures_:
-                proposals = self.proposer_.transform(X, centres=self.structures_[-1].predict(
-                    features))
-            features = self.appearance_.transform(proposals)
-            self.structures_.append(self._structure().fit(features, y))
+            if structures:
+                proposals = proposer.transform(X_s, centres=structures[-1].predict(features))
+            features = appearance.transform(proposals)
+            structures.append(clone(structure).fit(features, y_s))
+        # assigned only now: a failed fit leaves a fitted estimator as it was
+        self.proposer_, self.appearance_ = proposer, appearance
+        self.structures_, self.structure_ = structures, structures[-1]
+        self.structure_subset_ = subset
         self.image_shape_ = X.shape[1:]
         return self
 
     def predict(self, X):
-        """Joints of each image, ndarray of shape (n_samples, n_parts, 3): pixels and metres."""
+        """Joints of each image.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, height, width)
+            Depth images, metres.
+
+        Returns
+        -------
+        joints : ndarray of shape (n_samples, n_parts, 3)
+            ``(u, v, depth)``: pixels and metres.
+        """
         check_is_fitted(self, "structures_")
         X = self._check_X(X)
         proposals = self.proposer_.transform(X)
@@ -581,5 +670,21 @@ class StructPose(BaseEstimator):
 
     def score(self, X, y):
         """Mean PDJ over the paper's thresholds (0.05, 0.10, 0.15, 0.20)."""
+        check_is_fitted(self, "structures_")
         return average_pdj_score(y, self.predict(X), thresholds=PAPER_THRESHOLDS,
-                                 skeleton=self.skeleton)
+                                 skeleton=self.structure_.skeleton)
+
+
+def _fit(estimator, *args):
+    return estimator.fit(*args)
+
+
+def _stage_fitter(memory):
+    """``fit(estimator, *data)``, cached by a joblib ``memory`` (a folder, Memory or None)."""
+    import joblib
+
+    if memory is None:
+        return _fit
+    if isinstance(memory, (str, Path)):
+        memory = joblib.Memory(memory, verbose=0)
+    return memory.cache(_fit)

@@ -10,10 +10,11 @@ from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import GridSearchCV
 
 from structpose.datasets import make_depth_poses
-from structpose.estimators import MODEL_UNIT, PictorialStructureSVM
+from structpose.camera import MODEL_UNIT
+from structpose.estimators import PictorialStructureSVM
 from structpose.metrics import average_pdj_score, make_pdj_scorer, pdj_score
 from structpose.models import PictorialStructure
-from structpose.proposals import Proposals, read_depth, subgrid_offsets
+from structpose.candidates import Proposals, read_depth, subgrid_offsets
 from structpose.skeleton import K2HGD
 
 WINDOW, SPACING = 7, 2
@@ -142,11 +143,14 @@ def test_subgrid_offsets_find_the_vertex_of_a_quadratic_surface():
 
 def test_model_frame_is_metric(data, fitted):
     (P, _), _ = data
-    (positions, _), _ = fitted._model_inputs(P)
+    (positions, _), _ = fitted._model_inputs(P, fitted.anchors_)
     # neighbouring grid candidates are SPACING px apart: z_ref / f metres per px
     step = positions[:, :, 1, 0] - positions[:, :, 0, 0]
     z_ref = np.median(P.peaks[..., 2], axis=1)
-    expected = SPACING * z_ref / fitted._camera(P).fx / MODEL_UNIT
+    camera = fitted.check_image_shape(P.depth.shape[1:])
+    expected = SPACING * z_ref / camera.fx / MODEL_UNIT
+    np.testing.assert_allclose(expected, SPACING * np.array(
+        [camera.model_pixel_size(z)[0] for z in z_ref]))
     np.testing.assert_allclose(step, np.broadcast_to(expected[:, None], step.shape))
 
 
@@ -199,7 +203,7 @@ def test_bad_input(data, fitted):
         PictorialStructureSVM(loss_dims=1).fit(P, y)
     with pytest.raises(ValueError, match="min_heat_weight must be >= 0"):
         PictorialStructureSVM(min_heat_weight=-0.1).fit(P, y)
-    with pytest.raises(TypeError, match="refine must be a bool"):
+    with pytest.raises(TypeError, match="refine must be True or False"):
         PictorialStructureSVM(refine="yes").fit(P, y)
     two = P.with_features(np.stack([P.heat, P.heat ** 2], axis=-1), ["heat", "heat2"])
     model = PictorialStructureSVM(learner="frank_wolfe", max_iter=2, max_cccp_iter=1)
@@ -217,7 +221,13 @@ def test_learner_instance_is_cloned(data):
     from structpose.learners import FrankWolfeSSVM
 
     (P, y), _ = data
-    template = FrankWolfeSSVM(PictorialStructure(), C=0.5, max_iter=5)
-    model = PictorialStructureSVM(learner=template, max_cccp_iter=1).fit(P[:10], y[:10])
-    assert model.learner_.base_learner_.C == 0.5
-    assert not hasattr(template, "coef_")
+    template = FrankWolfeSSVM(PictorialStructure(), C=0.5, max_iter=5, sampling="perm")
+    model = PictorialStructureSVM(learner=template, C=0.02, max_cccp_iter=1)
+    model.fit(P[:10], y[:10])
+    inner = model.learner_.base_learner_
+    # C belongs to the objective (this estimator's); the solver settings stay the instance's
+    assert (inner.C, inner.max_iter, inner.sampling) == (0.02, 5, "perm")
+    assert not hasattr(template, "coef_") and template.C == 0.5
+    # given here, a solver setting overrides the instance's
+    model.set_params(max_iter=2, tol=0.5).fit(P[:10], y[:10])
+    assert (model.learner_.base_learner_.max_iter, model.learner_.base_learner_.tol) == (2, 0.5)

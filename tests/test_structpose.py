@@ -13,15 +13,18 @@ from sklearn.model_selection import GridSearchCV
 
 from structpose.appearance import PartAppearance
 from structpose.datasets import make_depth_poses
-from structpose.estimators import StructPose
+from structpose.estimators import PictorialStructureSVM, StructPose
+from structpose.learners import FrankWolfeSSVM
 from structpose.metrics import average_pdj_score, pdj_scorer
 from structpose.proposals import PartProposer
+from structpose.skeleton import ITOP
 
 
 def tiny_model(**params):
-    return StructPose(PartProposer(n_epochs=1, random_state=0),
-                      PartAppearance(n_templates=2, n_epochs=1, n_pairs=400, random_state=0),
-                      max_iter=3, max_cccp_iter=1, random_state=0, **params)
+    return StructPose(PartProposer(n_epochs=1),
+                      PartAppearance(n_templates=2, n_epochs=1, n_pairs=400),
+                      PictorialStructureSVM(max_iter=3, max_cccp_iter=1, max_samples=16),
+                      random_state=0, **params)
 
 
 @pytest.fixture(scope="module")
@@ -68,30 +71,68 @@ def test_cascade_rounds_recentre_the_windows(data):
 def test_nested_params_and_clone(fitted):
     params = fitted.get_params(deep=True)
     assert params["proposer__n_epochs"] == 1 and params["appearance__n_templates"] == 2
-    other = clone(fitted).set_params(proposer__n_epochs=3, C=0.5)
-    assert other.proposer.n_epochs == 3 and other.C == 0.5
-    assert fitted.proposer.n_epochs == 1
+    assert params["structure__max_samples"] == 16
+    other = clone(fitted).set_params(proposer__n_epochs=3, structure__C=0.5)
+    assert other.proposer.n_epochs == 3 and other.structure.C == 0.5
+    assert fitted.proposer.n_epochs == 1 and fitted.structure.C == 0.01
     assert not hasattr(clone(fitted), "structures_")
+    with pytest.raises(ValueError, match="Invalid parameter"):
+        clone(fitted).set_params(structure__nope=1)
 
 
-def test_structured_stage_parameters_reach_the_structured_stage(fitted):
-    stage = fitted.structures_[0].get_params()
-    assert (stage["max_iter"], stage["max_cccp_iter"]) == (3, 1)
-    assert (fitted.structures_[0].unary_coef_[:, 0] >= fitted.min_heat_weight).all()
-    flat = {"C": 0.5, "loss_dims": 3, "min_deformation": 0.02, "min_heat_weight": 0.2,
-            "refine": False, "pairwise": False, "inference": "matrix"}
-    stage = clone(fitted).set_params(**flat)._structure().get_params()
-    assert {name: stage[name] for name in flat} == flat
+def test_stages_are_fitted_clones_with_the_shared_settings(fitted):
+    assert fitted.proposer_ is not fitted.proposer and not hasattr(fitted.proposer, "network_")
+    # random_state reaches the stages that leave it None; a stage's own setting wins
+    assert fitted.proposer_.random_state == 0 and fitted.structure_.random_state == 0
+    mine = StructPose(PartProposer(random_state=7), random_state=0)._stages()
+    assert mine[0].random_state == 7 and mine[2].random_state == 0
+    # the structured stage learned from max_samples of the 24 images, and says which
+    assert len(fitted.structure_subset_) == 16 == fitted.structure_.n_training_samples_
+    assert (np.diff(fitted.structure_subset_) > 0).all()
+    assert (fitted.structure_.unary_coef_[:, 0] >= fitted.structure_.min_heat_weight).all()
 
 
-@pytest.mark.slow  # covered by test_nested_params_and_clone + the PictorialStructureSVM grid search
-def test_grid_search_over_C():
+def test_default_learner_certifies_every_cccp_round(fitted):
+    rounds = fitted.structure_.learner_.rounds_
+    assert len(rounds) == 1 and rounds[0]["n_iter"] <= 3
+    assert np.isfinite(rounds[0]["relative_gap"])
+
+
+@pytest.mark.slow  # the nested names and the cache are covered by the two tests above
+def test_grid_search_over_structure_C_trains_the_networks_once_per_fold(tmp_path, monkeypatch):
     X, y = make_depth_poses(48, random_state=0)
+    fits = []
+    original = PartProposer.fit
+
+    def counted(self, *args, **kwargs):
+        fits.append(len(args[0]))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(PartProposer, "fit", counted)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        search = GridSearchCV(tiny_model(), {"C": [0.01, 1.0]}, scoring=pdj_scorer, cv=2).fit(X, y)
-    assert search.best_params_["C"] in (0.01, 1.0)
+        search = GridSearchCV(tiny_model(memory=tmp_path), {"structure__C": [0.01, 1.0]},
+                              scoring=pdj_scorer, cv=2).fit(X, y)
+    assert search.best_params_["structure__C"] in (0.01, 1.0)
     assert np.isfinite(search.cv_results_["mean_test_score"]).all()
+    # two folds and the refit on all images; the second C reuses each fold's networks
+    assert sorted(fits) == [24, 24, 48]
+
+
+def test_memory_caches_the_networks_for_a_refit(data, fitted, tmp_path):
+    X, y = data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        first = tiny_model(memory=tmp_path).fit(X, y)
+        # a refit with other structured parameters loads the networks from the cache
+        second = clone(first).set_params(structure__C=0.1).fit(X, y)
+    for stage in ("proposer_", "appearance_"):
+        a, b = (getattr(m, stage).network_.state_dict() for m in (first, second))
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+    np.testing.assert_array_equal(first.proposer_.predict(X[:2]), fitted.proposer_.predict(X[:2]))
+    assert second.structure_.C == 0.1
+    with pytest.raises(TypeError, match="memory must be"):
+        tiny_model(memory=3).fit(X, y)
 
 
 def test_saved_model_predicts_identically_in_another_process(data, fitted, tmp_path):
@@ -120,3 +161,69 @@ def test_bad_input(data, fitted):
         tiny_model(n_rounds=0).fit(X, y)
     with pytest.raises(ValueError, match="X must have shape"):
         fitted.predict(X[0])
+    with pytest.raises(TypeError, match="structure must be a PictorialStructureSVM"):
+        StructPose(structure=FrankWolfeSSVM(None)).fit(X, y)
+
+
+@pytest.mark.parametrize("params, error, match", [
+    (dict(structure__C=-1.0), ValueError, "C must be > 0"),
+    (dict(structure__learner="nope"), ValueError, "learner must be one of"),
+    (dict(structure__inference="fast"), ValueError, "inference must be one of"),
+    (dict(structure__unary_features="heat"), TypeError, "unary_features must be a list"),
+    (dict(proposer__n_epochs=0), ValueError, "n_epochs must be > 0"),
+    (dict(appearance__lr=-1), ValueError, "lr must be > 0"),
+    (dict(structure__skeleton=ITOP), ValueError, "skeleton"),
+    (dict(structure__max_samples=0), ValueError, "max_samples must be > 0"),
+])
+def test_a_bad_parameter_of_any_stage_fails_before_any_training(data, params, error, match):
+    X, y = data
+    model = tiny_model().set_params(**params)
+    with pytest.raises(error, match=match):
+        model.fit(X[:4], y[:4])
+    assert not hasattr(model, "structures_")
+
+
+def test_images_the_camera_does_not_describe_fail_before_training(data):
+    X, y = data
+    with pytest.raises(ValueError, match="camera"):
+        tiny_model().fit(X[:4, :200], y[:4])
+
+
+@pytest.mark.parametrize("stage", ["proposer", "appearance", "structure"])
+def test_a_failed_refit_leaves_the_fitted_model_as_it_was(data, fitted, stage, monkeypatch):
+    X, y = data
+    model = clone(fitted)
+    model.__dict__.update(fitted.__dict__)
+    before = model.predict(X[:3])
+    cls = type(getattr(fitted, stage + "_"))
+
+    def fail(self, *args, **kwargs):
+        raise RuntimeError(f"{stage} failed")
+
+    monkeypatch.setattr(cls, "fit", fail)
+    with pytest.raises(RuntimeError, match=f"{stage} failed"):
+        model.fit(X, y)
+    monkeypatch.undo()
+    np.testing.assert_array_equal(model.predict(X[:3]), before)
+    assert model.proposer_ is fitted.proposer_
+
+
+def test_top_level_imports_are_lazy_and_the_structured_stage_is_torch_free():
+    code = ("import sys, structpose; assert 'torch' not in sys.modules; "
+            "from structpose import PictorialStructureSVM, Proposals; "
+            "import structpose.candidates, structpose.estimators; "
+            "assert 'torch' not in sys.modules, 'torch imported'; "
+            "from structpose import StructPose, PartProposer, PartAppearance; "
+            "import structpose.proposals as p; assert PartProposer is p.PartProposer")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_millimetre_images_or_labels_fail_before_training(data):
+    X, y = data
+    with pytest.raises(ValueError, match="X looks like millimetres"):
+        tiny_model().fit(np.rint(X[:4] * 1000).astype(np.uint16), y[:4])
+    mm = y[:4].copy()
+    mm[..., 2] *= 1000
+    with pytest.raises(ValueError, match="millimetres"):
+        tiny_model().fit(X[:4], mm)

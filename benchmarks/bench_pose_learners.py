@@ -1,0 +1,91 @@
+"""The structured stage's learners on the pose problem itself, and the validation sweeps.
+
+Trains the networks once with ``StructPose``'s defaults on the demo's training
+images (1,000 normal, seed 0), then fits ``PictorialStructureSVM`` on the
+appearance features of its 300-image subset with each configuration and
+prints, per CCCP round, the certified relative duality gap, the oracle passes
+and the seconds, and the PDJ on a *validation* set (200 hard images, seed
+12345; never the demo's test set), all measured in the same run.
+
+    python benchmarks/bench_pose_learners.py                       # learners at the default C
+    python benchmarks/bench_pose_learners.py --sweep "C=0.003" "C=0.03" "max_cccp_iter=2"
+
+Results and the commands that produced them: ``benchmarks/RESULTS.md``.
+"""
+
+import argparse
+import ast
+import time
+import warnings
+
+import numpy as np
+from sklearn.base import clone
+from sklearn.exceptions import ConvergenceWarning
+
+from structpose.appearance import PartAppearance
+from structpose.demo import cached_depth_poses
+from structpose.estimators import PictorialStructureSVM, StructPose
+from structpose.metrics import PAPER_THRESHOLDS, pdj_curve
+from structpose.proposals import PartProposer
+
+LEARNERS = {
+    "dual_cd (default)": {},
+    "frank_wolfe, 20 passes": {"learner": "frank_wolfe", "max_iter": 20},
+    "n_slack (osqp)": {"learner": "n_slack", "max_iter": 200},
+    "one_slack (osqp), 100 rounds": {"learner": "one_slack", "max_iter": 100},
+}
+
+
+def _parse(spec):
+    params = {}
+    for item in spec.split(","):
+        name, _, value = item.partition("=")
+        params[name.strip()] = ast.literal_eval(value)
+    return params
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sweep", nargs="*", default=None,
+                        help="structure parameters to try instead of the learners, "
+                             "e.g. 'C=0.03' 'min_heat_weight=0.1,C=0.003'")
+    parser.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
+    args = parser.parse_args()
+    n_train, n_val = (60, 20) if args.quick else (1000, 200)
+    X, y = cached_depth_poses(n_train, difficulty="normal", random_state=0)
+    X_val, y_val = cached_depth_poses(n_val, difficulty="hard", random_state=12345)
+
+    model = StructPose(random_state=0)
+    if args.quick:
+        model.set_params(proposer=PartProposer(n_epochs=1),
+                         appearance=PartAppearance(n_templates=4, n_epochs=1, n_pairs=1000),
+                         structure=PictorialStructureSVM(max_samples=40))
+    start = time.perf_counter()
+    model.fit(X, y)
+    print(f"StructPose(random_state=0).fit: {time.perf_counter() - start:.0f} s")
+    subset = model.structure_subset_
+    features = model.appearance_.transform(model.proposer_.transform(X[subset]))
+    val_features = model.appearance_.transform(model.proposer_.transform(X_val))
+    _, fcn = pdj_curve(y_val, model.proposer_.predict(X_val), PAPER_THRESHOLDS)
+    print(f"validation FCN arg-max PDJ {np.round(100 * fcn, 1)} average {100 * fcn.mean():.2f}")
+
+    configs = (LEARNERS if args.sweep is None
+               else {spec: _parse(spec) for spec in args.sweep})
+    print(f"{'configuration':>32}  {'fit s':>6}  {'gap % per CCCP round (passes)':<40}"
+          f"  validation PDJ@.05/.10/.15/.20 (average)")
+    for name, params in configs.items():
+        structure = clone(model.structure_).set_params(**params)
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            structure.fit(features, y[subset])
+        seconds = time.perf_counter() - start
+        rounds = "  ".join(f"{100 * r['relative_gap']:.2f} ({r['n_iter']})"
+                           for r in structure.learner_.rounds_)
+        _, pdj = pdj_curve(y_val, structure.predict(val_features), PAPER_THRESHOLDS)
+        print(f"{name:>32}  {seconds:6.1f}  {rounds:<40}  "
+              f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f})", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""``structpose train``: the estimator's defaults, validation before any work, nothing lost."""
+
+import joblib
+import pytest
+
+from structpose import cli
+from structpose.cli import build_parser, main, train_estimator
+from structpose.estimators import PictorialStructureSVM, StructPose
+from structpose.proposals import PartProposer
+from structpose.skeleton import K2HGD
+
+TINY = ["--data", "synthetic:24", "--epochs", "1", "--set", "appearance__n_templates=2",
+        "--set", "appearance__n_epochs=1", "--set", "appearance__n_pairs=400",
+        "--set", "structure__max_iter=3", "--set", "structure__max_cccp_iter=1",
+        "--set", "structure__max_samples=12"]
+
+
+@pytest.fixture
+def no_data(monkeypatch):
+    """Fail the test if the data are loaded (validation must come first)."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("the data were loaded before the parameters were checked")
+
+    monkeypatch.setattr(cli, "load_data", refuse)
+
+
+def test_estimator_is_the_default_structpose_with_only_the_given_overrides():
+    args = build_parser().parse_args(["train", "--out", "m.joblib", "--C", "0.5"])
+    model = train_estimator(args, K2HGD, None)
+    params = model.get_params()
+    assert params["structure__C"] == 0.5
+    reference = StructPose(proposer=PartProposer(), structure=PictorialStructureSVM())
+    for name, value in reference.get_params().items():
+        if "__" in name and name not in ("structure__C", "structure__camera"):
+            assert params[name] == value or name.endswith(("random_state", "verbose")), name
+
+
+def test_help_shows_the_estimators_real_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"structure__C (default {PictorialStructureSVM().C})" in text
+    assert f"structure__learner (default {PictorialStructureSVM().learner})" in text
+    assert f"proposer__n_epochs (default {PartProposer().n_epochs})" in text
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--C", "-1"], "C must be > 0"),
+    (["--set", "structure__nope=1"], "structure__nope"),
+    (["--set", "proposer__n_epochs=0"], "n_epochs must be > 0"),
+    (["--set", "oops"], "NAME=VALUE"),
+])
+def test_a_bad_parameter_fails_before_the_data_are_loaded(tmp_path, no_data, capsys, argv,
+                                                          match):
+    status = main(["train", "--out", str(tmp_path / "m.joblib")] + argv)
+    assert status == 2
+    assert match in capsys.readouterr().err
+
+
+def test_out_in_a_missing_folder_fails_before_the_data_are_loaded(tmp_path, no_data, capsys):
+    assert main(["train", "--out", str(tmp_path / "nope" / "m.joblib")]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_a_failed_structured_stage_keeps_the_networks_and_a_rerun_uses_them(
+        tmp_path, monkeypatch, capsys):
+    out = tmp_path / "m.joblib"
+
+    def fail(self, *args, **kwargs):
+        raise RuntimeError("structured stage failed")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(PictorialStructureSVM, "fit", fail)
+        assert main(["train", "--out", str(out)] + TINY) == 1
+    err = capsys.readouterr().err
+    assert "cached in" in err and "structured stage failed" in err
+    assert not out.exists() and (tmp_path / "m.joblib.cache").is_dir()
+
+    # the rerun must not train the FCN again: it comes from the cache
+    def no_training(self, *args, **kwargs):
+        raise AssertionError("the FCN was trained again")
+
+    monkeypatch.setattr(PartProposer, "fit", no_training)
+    assert main(["train", "--out", str(out)] + TINY) == 0
+    printed = capsys.readouterr().out
+    assert "duality gap per CCCP round" in printed
+    model = joblib.load(out)
+    assert isinstance(model, StructPose) and model.memory is None
+    assert not (tmp_path / "m.joblib.cache").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.joblib"]
+    monkeypatch.undo()
+    assert main(["evaluate", "--model", str(out), "--data", "synthetic:4"]) == 0
+    assert "PDJ@0.10=" in capsys.readouterr().out
+    # the existing model is not overwritten without --force
+    assert main(["train", "--out", str(out)] + TINY) == 2
+    assert "--force" in capsys.readouterr().err
