@@ -464,7 +464,7 @@ def _run_predict(args):
     model = load_model(args.model)
     depth = read_depth_file(args.image, args.depth_scale)
     joints = model.predict(depth[None])[0]
-    skeleton = model.skeleton
+    skeleton = model.structure_.skeleton
     record = {"image": args.image, "units": {"u": "pixels", "v": "pixels", "depth": "metres"},
               "joints": {name: dict(zip("uv", map(float, j[:2])), depth=float(j[2]))
                          for name, j in zip(skeleton.names, joints)}}

@@ -1,10 +1,14 @@
 """``structpose train``: the estimator's defaults, validation before any work, nothing lost."""
 
+import json
+
 import joblib
+import numpy as np
 import pytest
 
 from structpose import cli
 from structpose.cli import build_parser, main, train_estimator
+from structpose.datasets import make_depth_poses
 from structpose.estimators import PictorialStructureSVM, StructPose
 from structpose.proposals import PartProposer
 from structpose.skeleton import K2HGD
@@ -91,6 +95,14 @@ def test_a_failed_structured_stage_keeps_the_networks_and_a_rerun_uses_them(
     monkeypatch.undo()
     assert main(["evaluate", "--model", str(out), "--data", "synthetic:4"]) == 0
     assert "PDJ@0.10=" in capsys.readouterr().out
+    X, _ = make_depth_poses(1, random_state=3)
+    np.save(tmp_path / "depth.npy", X[0])
+    assert main(["predict", "--model", str(out), str(tmp_path / "depth.npy")]) == 0
+    record = json.loads(capsys.readouterr().out)
+    expected = model.predict(X)[0]
+    assert list(record["joints"]) == list(K2HGD.names)
+    assert record["joints"]["Head"]["u"] == pytest.approx(expected[0, 0])
+    (tmp_path / "depth.npy").unlink()
     # the existing model is not overwritten without --force
     assert main(["train", "--out", str(out)] + TINY) == 2
     assert "--force" in capsys.readouterr().err

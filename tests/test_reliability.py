@@ -2,6 +2,7 @@
 
 import json
 import os
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ Image = pytest.importorskip("PIL.Image")
 class FakeModel:
     """Stands in for a fitted StructPose: predicts fixed joints, or raises ``error``."""
 
-    skeleton = K2HGD
+    structure_ = SimpleNamespace(skeleton=K2HGD)
 
     def __init__(self, error=None):
         self.error = error
