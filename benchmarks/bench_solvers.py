@@ -1,9 +1,34 @@
-"""Structural SVM solvers on seeded synthetic pictorial-structures problems.
+"""Structural SVM solvers against external references and on pictorial-structures problems.
 
-For every learner x QP backend (BCFW with gap sampling and its label cache,
-and the classical BCFW: permutation order, no cache, averaging): time and
-oracle calls until the primal
-objective is within 1 % and 0.1 % of the best primal found by any solver,
+``--suite digits`` (the default, about 3 minutes): the Crammer-Singer
+multi-class SVM on the digits data (1,797 x 64, standardised, 10 classes,
+``C=1``) through :class:`~structpose.models.MultiClass`, against
+scikit-learn's ``LinearSVC(multi_class="crammer_singer", fit_intercept=False)``
+and, where ``import dlib`` works (``pip install -e ".[bench]"``), dlib's
+``structural_svm_problem``. Every point's objective is recomputed by
+:func:`crammer_singer_primal`, written here from the formula, from that
+point's weights (structpose's ``coef_`` mapped to per-class rows through
+the model's joint feature). The table gives the time each learner needs to
+come within 1 % and 0.1 % of the lowest objective any of them reached, and
+the best lower bound (the learners' duals; where the timed runs leave a
+relative gap above 1e-5, an untimed ``NSlackSSVM(tol=1e-5)`` run adds its
+dual and its point) certifies how far that is from the optimum;
+``bench_solvers_digits.png`` plots the suboptimality against time.
+How each curve is sampled:
+
+* structpose: every point whose primal the learner evaluates (its
+  oracle passes), time since ``fit`` started, best so far (what the learner
+  would return); each learner is stopped after ``--time-limit`` seconds;
+* LinearSVC has no progress record: one fit per ``tol`` in 1e-1 ... 1e-7,
+  each from scratch, best of three wall times;
+* dlib: the weights of every oracle pass (the Python callback sees each
+  new iterate), time since the problem was built, stopped likewise.
+
+``--suite pictorial`` (the default before the digits suite): for every
+learner x QP backend (BCFW with gap sampling and its label cache, and the
+classical BCFW: permutation order, no cache, averaging): time and oracle
+calls until the primal objective is within 1 % and 0.1 % of the best primal
+found by any solver,
 iterations, final train/test Hamming error; a table per problem and a PNG of
 relative primal suboptimality against time (log scale). Then the scaling in
 the number of samples N with ``n_jobs`` 1 and 2 (OneSlackSSVM + osqp, time to
@@ -11,28 +36,46 @@ the number of samples N with ``n_jobs`` 1 and 2 (OneSlackSSVM + osqp, time to
 
 Usage::
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_solvers.py --quick
-    OMP_NUM_THREADS=1 python benchmarks/bench_solvers.py --out results/
+    .venv/bin/python benchmarks/bench_solvers.py                    # digits, --out /tmp
+    .venv/bin/python benchmarks/bench_solvers.py --suite pictorial --quick
+    .venv/bin/python benchmarks/bench_solvers.py --suite all --out results/
 
+BLAS runs on one thread (set before NumPy is imported, and threadpoolctl).
 Timings on a shared machine are noisy: compare learners within one run.
 """
 
-import argparse
 import os
-import time
-import warnings
 
-import numpy as np
-from sklearn.exceptions import ConvergenceWarning
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_var] = "1"
 
-from structpose.learners import FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM, SubgradientSSVM
-from structpose.models import PictorialStructure, make_pictorial_problem
+import argparse  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+
+import numpy as np  # noqa: E402
+from sklearn.datasets import load_digits  # noqa: E402
+from sklearn.exceptions import ConvergenceWarning  # noqa: E402
+from sklearn.preprocessing import StandardScaler  # noqa: E402
+from sklearn.svm import LinearSVC  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+from structpose.learners import (FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,  # noqa: E402
+                                 SubgradientSSVM)
+from structpose.models import MultiClass, PictorialStructure, make_pictorial_problem  # noqa: E402
 
 C = 0.1
+DIGITS_C = 1.0
+# the best objective must be certified to this relative gap (else an untimed run certifies it)
+CERTIFY_TOL = 1e-5
 
 
 class _OutOfTime(Exception):
-    pass
+    """A time-limited run stopped; ``history`` is a learner's history so far."""
+
+    def __init__(self, history=None):
+        super().__init__()
+        self.history = history
 
 
 def _time_limited(cls):
@@ -40,11 +83,19 @@ def _time_limited(cls):
 
     class Limited(cls):
         time_limit = np.inf
+        # a list to collect (time, w) of every point whose primal is evaluated
+        snapshots = None
+
+        def _primal(self, w, dpsi, loss):
+            if self.snapshots is not None and hasattr(self, "_t0"):
+                self.snapshots.append((time.perf_counter() - self._t0, w.copy()))
+            return super()._primal(w, dpsi, loss)
 
         def _record(self, *args, **kwargs):
             converged = super()._record(*args, **kwargs)
             if self._history["time"][-1] > self.time_limit:
-                raise _OutOfTime
+                # fit discards its fit-time state on the way out: carry the history
+                raise _OutOfTime({k: np.asarray(v, float) for k, v in self._history.items()})
             return converged
 
     Limited.__name__ = cls.__name__
@@ -78,10 +129,10 @@ def fit(learner, X, Y, time_limit):
         try:
             learner.fit(X, Y)
             history = learner.history_
-        except _OutOfTime:
+        except _OutOfTime as stop:
             # the weights of an interrupted fit are not kept: only its history
             stopped = True
-            history = {k: np.asarray(v, float) for k, v in learner._history.items()}
+            history = stop.history
     return history, stopped
 
 
@@ -162,13 +213,265 @@ def scaling(sizes, n, time_limit):
               f"{row[2] / row[3]:6.2f}")
 
 
+# -- digits: Crammer-Singer against LinearSVC and dlib ---------------------------------
+
+def crammer_singer_primal(W, X, y, C):
+    """``0.5 ||W||^2 + C sum_i max_c (1[c != y_i] + w_c . x_i - w_{y_i} . x_i)``.
+
+    Written from the formula, independently of structpose's models and
+    learners (the ``c = y_i`` term is 0, so every slack is >= 0).
+
+    Parameters
+    ----------
+    W : ndarray of shape (n_classes, n_features)
+    X : ndarray of shape (n_samples, n_features)
+    y : int ndarray of shape (n_samples,)
+    C : float
+    """
+    scores = X @ W.T
+    rows = np.arange(len(y))
+    margins = (scores - scores[rows, y][:, None]
+               + (np.arange(W.shape[0])[None, :] != y[:, None]))
+    return float(0.5 * np.sum(W * W) + C * margins.max(axis=1).sum())
+
+
+def class_weights(model, coef):
+    """A MultiClass ``coef_`` as per-class rows, shape (n_classes, n_features).
+
+    Read off the joint feature rather than the documented layout:
+    ``W[c, j] = coef . psi(e_j, c)`` with ``e_j`` the j-th unit input.
+    """
+    units = np.eye(model.n_features)
+    return np.stack([model.batch_joint_feature(units, np.full(model.n_features, c)) @ coef
+                     for c in range(model.n_classes)])
+
+
+def digits_learners(model):
+    many = 100_000                                  # the time limit stops them
+    fw, one, n_slack, sgd = (_time_limited(cls) for cls in (
+        FrankWolfeSSVM, OneSlackSSVM, NSlackSSVM, SubgradientSSVM))
+    return {
+        "BCFW": fw(model, C=DIGITS_C, tol=1e-6, max_iter=many, random_state=0),
+        "BCFW-classic": fw(model, C=DIGITS_C, tol=1e-6, max_iter=many, sampling="perm",
+                           cache_size=0, averaging=True, random_state=0),
+        "OneSlack+osqp": one(model, C=DIGITS_C, tol=1e-6, max_iter=many),
+        "NSlack+osqp": n_slack(model, C=DIGITS_C, tol=1e-6, max_iter=many),
+        "SGD": sgd(model, C=DIGITS_C, tol=1e-6, max_iter=many, random_state=0),
+    }
+
+
+def linear_svc_points(X, y, tols=(1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7), repeats=3):
+    """``(seconds, objective)`` of one LinearSVC fit from scratch per ``tol``."""
+    points = []
+    for tol in tols:
+        times = []
+        for _ in range(repeats):
+            svc = LinearSVC(multi_class="crammer_singer", fit_intercept=False, C=DIGITS_C,
+                            tol=tol, max_iter=1_000_000)
+            start = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                svc.fit(X, y)
+            times.append(time.perf_counter() - start)
+        points.append((min(times), crammer_singer_primal(svc.coef_, X, y, DIGITS_C)))
+    return points
+
+
+class _DlibCrammerSinger:
+    """The digits problem in dlib's Python structural SVM interface.
+
+    dlib minimises ``0.5 ||w||^2 + C' R(w)`` with the risk ``R`` averaged
+    over the samples (``structural_svm_problem::get_risk``), so ``C' = C n``
+    is our objective. It stops when the risk gap falls below ``epsilon``, in
+    units of the averaged risk: ``epsilon = 1e-6`` is an objective gap of
+    ``C n 1e-6`` (about 1e-4 relative here); the time limit stops it first.
+    The joint features of every (sample, class) are built once, as dlib
+    vectors, inside the timed region. ``w`` (as ``W``, the per-class rows) is
+    converted once per oracle pass and recorded with the time; a pass is
+    detected by the sample index restarting or a change at a few probe
+    coordinates of ``w`` (dlib's label cache skips some samples' calls).
+    """
+
+    def __init__(self, dlib, X, y, n_classes, time_limit):
+        self.t0 = time.perf_counter()
+        n, d = X.shape
+        self.num_samples, self.num_dimensions = n, n_classes * d
+        self.C = DIGITS_C * n
+        self.epsilon = 1e-6
+        self.max_cache_size = 10
+        self._X, self._y, self._n_classes, self._time_limit = X, y, n_classes, time_limit
+        blocks = np.zeros((n_classes, n_classes * d))
+        self._psi = []
+        for x in X:
+            for c in range(n_classes):
+                blocks[c, c * d:(c + 1) * d] = x
+            self._psi.append([dlib.vector(row.tolist()) for row in blocks])
+        self._probe = np.random.RandomState(0).choice(n_classes * d, 8, replace=False).tolist()
+        self._probe_values, self._last_idx, self._W = None, n, None
+        self.snapshots = []
+
+    def get_truth_joint_feature_vector(self, idx):
+        return self._psi[idx][self._y[idx]]
+
+    def separation_oracle(self, idx, current_solution):
+        probe = [current_solution[j] for j in self._probe]
+        if idx <= self._last_idx or probe != self._probe_values:
+            elapsed = time.perf_counter() - self.t0
+            if elapsed > self._time_limit:
+                raise _OutOfTime
+            self._W = np.array(current_solution).reshape(self._n_classes, -1)
+            self._probe_values = probe
+            self.snapshots.append((elapsed, self._W.copy()))
+        self._last_idx = idx
+        scores = self._W @ self._X[idx] + 1.0
+        scores[self._y[idx]] -= 1.0
+        c = int(np.argmax(scores))
+        return float(c != self._y[idx]), self._psi[idx][c]
+
+
+def dlib_points(X, y, n_classes, time_limit):
+    """``(seconds, objective)`` along dlib's iterates (None without dlib), stopped, wall."""
+    try:
+        import dlib
+    except ImportError:
+        return None, False, 0.0
+    problem = _DlibCrammerSinger(dlib, X, y, n_classes, time_limit)
+    stopped = False
+    try:
+        w = dlib.solve_structural_svm_problem(problem)
+        final = [(time.perf_counter() - problem.t0, np.array(w).reshape(n_classes, -1))]
+    except _OutOfTime:
+        stopped, final = True, []
+    wall = time.perf_counter() - problem.t0
+    return [(t, crammer_singer_primal(W, X, y, DIGITS_C))
+            for t, W in problem.snapshots + final], stopped, wall
+
+
+def _first_time(times, objectives, target):
+    ok = np.flatnonzero(np.minimum.accumulate(objectives) <= target)
+    return times[ok[0]] if ok.size else np.nan
+
+
+def run_digits(time_limit, out):
+    X, y = load_digits(return_X_y=True)
+    X = StandardScaler().fit_transform(X)
+    model = MultiClass(10)
+    print(f"\ndigits: {X.shape[0]} x {X.shape[1]}, standardised, 10 classes, C={DIGITS_C}; "
+          f"time limit {time_limit:.0f} s per learner")
+    curves, notes, lower = {}, {}, -np.inf
+    for name, learner in digits_learners(model).items():
+        learner.snapshots = []
+        start = time.perf_counter()
+        history, stopped = fit(learner, X, y, time_limit)
+        wall = time.perf_counter() - start
+        snapshots, learner.snapshots = learner.snapshots, None
+        bound_model = model.initialize(X, y)
+        times = np.array([t for t, _ in snapshots])
+        objectives = np.array([crammer_singer_primal(class_weights(bound_model, w), X, y,
+                                                     DIGITS_C) for _, w in snapshots])
+        # the learner's own best primal against the independent one
+        own = np.nanmin(history["primal"])
+        disagreement = abs(own - objectives.min()) / objectives.min()
+        dual = history["dual"][np.isfinite(history["dual"])]
+        if dual.size:
+            lower = max(lower, dual.max())
+        curves[name] = (times, objectives)
+        notes[name] = (f"{disagreement:.0e}", stopped)
+        print(f"  {name:14s} done in {wall:6.1f} s, {len(times)} evaluated points"
+              f"{' (time limit)' if stopped else ''}", flush=True)
+    start = time.perf_counter()
+    points = linear_svc_points(X, y)
+    t, obj = np.array(points).T
+    order = np.argsort(t)
+    curves["LinearSVC"] = (t[order], obj[order])
+    notes["LinearSVC"] = ("-", False)
+    print(f"  {'LinearSVC':14s} done in {time.perf_counter() - start:6.1f} s, "
+          f"tol 1e-1 ... 1e-7", flush=True)
+    points, stopped, wall = dlib_points(X, y, model.n_classes, time_limit)
+    if points is None:
+        print("  dlib           not installed (pip install dlib-bin): skipped")
+    else:
+        curves["dlib"] = tuple(np.array(points).T)
+        notes["dlib"] = ("-", stopped)
+        print(f"  {'dlib':14s} done in {wall:6.1f} s, {len(points)} "
+              f"evaluated points{' (time limit)' if stopped else ''}", flush=True)
+
+    best_name = min(curves, key=lambda k: curves[k][1].min())
+    best = curves[best_name][1].min()
+    certifier = ""
+    if (best - lower) / best > CERTIFY_TOL:
+        # the timed runs left the optimum uncertain: certify it without a time limit
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            reference = NSlackSSVM(model, C=DIGITS_C, tol=CERTIFY_TOL).fit(X, y)
+        dual = reference.history_["dual"]
+        lower = max(lower, np.nanmax(dual) if np.isfinite(dual).any() else -np.inf)
+        value = crammer_singer_primal(class_weights(reference.model_, reference.coef_), X, y,
+                                      DIGITS_C)
+        if value < best:
+            best, best_name = value, "untimed NSlack+osqp"
+        certifier = (f"; lower bound from an untimed NSlackSSVM(tol={CERTIFY_TOL:g}) run, "
+                     f"{time.perf_counter() - start:.1f} s")
+    print(f"\nbest objective {best:.8g} ({best_name}); best lower bound {lower:.8g} "
+          f"(the learners' duals{certifier}): the optimum is within {(best - lower) / best:.1e} "
+          "of the best objective")
+    print(f"{'learner':14s} {'t(1%) s':>8s} {'t(0.1%) s':>9s} {'final rel.':>10s} "
+          f"{'points':>6s} {'own vs indep.':>13s}")
+    for name, (times, objectives) in curves.items():
+        reach = [_first_time(times, objectives, best * (1 + eps)) for eps in (1e-2, 1e-3)]
+        final = (objectives.min() - best) / best
+        own, stopped = notes[name]
+        reach = [f"{r:.2f}" if np.isfinite(r) else "-" for r in reach]
+        print(f"{name:14s} {reach[0]:>8s} {reach[1]:>9s} {final:10.1e} {len(times):6d} "
+              f"{own:>13s}{'  (time limit)' if stopped else ''}")
+    print("-: not reached; final rel.: lowest objective reached, relative to the best; "
+          "own vs indep.: a learner's own best primal against the one recomputed here")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, (times, objectives) in curves.items():
+        sub = np.maximum((np.minimum.accumulate(objectives) - best) / best, 1e-8)
+        style = dict(marker="o", ms=3) if name in ("LinearSVC", "dlib") else {}
+        ax.loglog(np.maximum(times, 1e-3), sub, label=name, **style)
+    ax.axhline(1e-2, color="grey", lw=0.5)
+    ax.axhline(1e-3, color="grey", lw=0.5)
+    ax.set_xlabel("time (s, log scale)")
+    ax.set_ylabel("(objective - best) / best")
+    ax.set_title(f"Crammer-Singer SVM on digits, C={DIGITS_C}")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = os.path.join(out, "bench_solvers_digits.png")
+    fig.savefig(path, dpi=120)
+    print(f"\nwrote {path}")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="small problems, short runs")
-    parser.add_argument("--out", default=".", help="folder for bench_solvers.png")
+    parser.add_argument("--suite", choices=("digits", "pictorial", "all"), default="digits",
+                        help="digits: against LinearSVC and dlib (default); pictorial: "
+                             "synthetic pose problems and the N-scaling")
+    parser.add_argument("--quick", action="store_true",
+                        help="pictorial: small problems, short runs")
+    parser.add_argument("--out", default="/tmp", help="folder for the PNGs")
     parser.add_argument("--time-limit", type=float, default=None,
-                        help="seconds per learner (default 20 quick, 120 full)")
+                        help="seconds per learner (default 20 for digits; pictorial 20 "
+                             "quick, 120 full)")
     args = parser.parse_args()
+    os.makedirs(args.out, exist_ok=True)
+    print(f"machine: {os.cpu_count()} CPUs (shared); BLAS threads 1")
+    with threadpool_limits(1):
+        if args.suite in ("digits", "all"):
+            run_digits(args.time_limit or 20.0, args.out)
+        if args.suite in ("pictorial", "all"):
+            run_pictorial(args)
+
+
+def run_pictorial(args):
     time_limit = args.time_limit or (20.0 if args.quick else 120.0)
     problems = [(60, 16)] if args.quick else [(100, 25), (400, 64)]
     import matplotlib
@@ -177,20 +480,17 @@ def main():
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(problems), figsize=(6 * len(problems), 4.5), squeeze=False)
-    print(f"machine: {os.cpu_count()} CPUs (shared); OMP_NUM_THREADS="
-          f"{os.environ.get('OMP_NUM_THREADS', 'unset')}; time limit {time_limit:.0f} s/learner")
+    print(f"pictorial: time limit {time_limit:.0f} s/learner")
     for (N, n), ax in zip(problems, axes[0]):
         print(f"\nproblem N={N}, n={n}")
         run_problem(N, n, args.quick, time_limit, ax)
     axes[0, -1].legend(fontsize=7)
     fig.tight_layout()
-    os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "bench_solvers.png")
     fig.savefig(path, dpi=120)
     print(f"\nwrote {path}")
     scaling([50, 100] if args.quick else [100, 200, 400], 16 if args.quick else 25,
             time_limit)
-
 
 if __name__ == "__main__":
     main()

@@ -9,8 +9,8 @@ from sklearn.datasets import make_classification
 from sklearn.exceptions import ConvergenceWarning, NotFittedError
 from sklearn.svm import LinearSVC
 
-from structpose.learners import (QP_SOLVERS, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
-                                 SubgradientSSVM)
+from structpose.learners import (QP_SOLVERS, DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM,
+                                 OneSlackSSVM, SubgradientSSVM)
 from structpose.models import MultiClass, PictorialStructure, make_pictorial_problem
 
 # The subgradient method has no dual and converges at O(1/t): it is checked
@@ -22,7 +22,10 @@ RTOL = 1e-3
 def _all_learners(model, C, **kwargs):
     learners = [cls(model, C=C, qp_solver=s, **kwargs)
                 for cls in (NSlackSSVM, OneSlackSSVM) for s in QP_SOLVERS]
-    learners += [FrankWolfeSSVM(model, C=C, random_state=0, **kwargs),
+    learners += [DualCoordinateSSVM(model, C=C, random_state=0, **kwargs),
+                 DualCoordinateSSVM(model, C=C, random_state=0, inactive_window=None,
+                                    inner_steps=1, **kwargs),
+                 FrankWolfeSSVM(model, C=C, random_state=0, **kwargs),
                  SubgradientSSVM(model, C=C, random_state=0, **kwargs)]
     return learners
 
@@ -92,6 +95,7 @@ def test_unbounded_and_bounded_problems_differ(pictorial_data):
 
 @pytest.mark.parametrize("learner", [
     NSlackSSVM(None, C=0.1), OneSlackSSVM(None, C=0.1),
+    DualCoordinateSSVM(None, C=0.1, random_state=0),
     FrankWolfeSSVM(None, C=0.1, random_state=0), SubgradientSSVM(None, C=0.1, random_state=0)],
     ids=_name)
 @pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
@@ -104,7 +108,7 @@ def test_n_jobs_gives_identical_results(pictorial_data, learner):
     assert one.n_oracle_calls_ == two.n_oracle_calls_
 
 
-@pytest.mark.parametrize("cls", [NSlackSSVM, OneSlackSSVM, FrankWolfeSSVM])
+@pytest.mark.parametrize("cls", [NSlackSSVM, OneSlackSSVM, FrankWolfeSSVM, DualCoordinateSSVM])
 def test_warm_start_on_the_same_data_needs_one_certification(multiclass_data, cls):
     X, y = multiclass_data
     learner = cls(MultiClass(3), C=0.1, warm_start=True).fit(X, y)
@@ -224,3 +228,65 @@ def test_capped_learners_return_their_best_certified_point(pictorial_data, learn
     primal = primal[np.isfinite(primal)]          # cached rounds evaluate no primal
     assert np.all(np.diff(primal) <= 0)
     assert learner.objective(X, Y) == pytest.approx(primal[-1], rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def multiclass_optima(multiclass_data):
+    """Optimum of the multiclass problem per C, certified to 1e-8 by the n-slack dual."""
+    X, y = multiclass_data
+    optima = {}
+    for C in (0.1, 1.0, 10.0):
+        reference = NSlackSSVM(MultiClass(3), C=C, tol=1e-8).fit(X, y)
+        assert reference.converged_
+        optima[C] = reference.objective(X, y)
+    return optima
+
+
+@pytest.mark.parametrize("C", [1.0, 10.0])
+@pytest.mark.parametrize("tol", [1e-2, 1e-3])
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+def test_subgradient_reports_convergence_only_near_the_optimum(multiclass_data,
+                                                               multiclass_optima, C, tol):
+    # The rule this replaced (primal decrease over one epoch <= tol) stopped
+    # these runs at 1.05-1.15x the optimum (C=1) and 1.15-2x (C=10).
+    X, y = multiclass_data
+    optimum = multiclass_optima[C]
+    for seed in range(3):
+        sgd = SubgradientSSVM(MultiClass(3), C=C, tol=tol, max_iter=300,
+                              random_state=seed).fit(X, y)
+        primal = sgd.objective(X, y)
+        assert primal >= optimum * (1 - 1e-9)
+        assert primal == pytest.approx(sgd.history_["primal"][-1], rel=1e-12)
+        if sgd.converged_:
+            assert primal <= 1.05 * optimum, (seed, sgd.n_iter_, primal / optimum)
+
+
+def test_subgradient_reaches_the_optimum_given_enough_epochs(multiclass_data,
+                                                             multiclass_optima):
+    X, y = multiclass_data
+    optimum = multiclass_optima[1.0]
+    sgd = SubgradientSSVM(MultiClass(3), C=1.0, tol=2e-3, max_iter=1000,
+                          random_state=0).fit(X, y)
+    assert sgd.converged_
+    assert optimum <= sgd.objective(X, y) <= 1.01 * optimum
+
+
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+def test_subgradient_gap_is_certified(multiclass_data, multiclass_optima, pictorial_data):
+    X, y = multiclass_data
+    sgd = SubgradientSSVM(MultiClass(3), C=0.1, max_iter=50, tol=0.0,
+                          random_state=0).fit(X, y)
+    bound = sgd.history_["dual"]
+    assert np.all(np.isfinite(bound)) and np.all(np.diff(bound) >= 0)
+    assert bound[-1] <= multiclass_optima[0.1] * (1 + 1e-9)
+    assert bound[-1] >= 0.95 * multiclass_optima[0.1]    # loose, but not vacuous
+    assert sgd.relative_gap_ == pytest.approx(
+        (sgd.history_["primal"][-1] - bound[-1]) / sgd.history_["primal"][-1])
+    # with lower bounds on the weights (active at the optimum) the bound is
+    # minimised over the box, and still below the optimum
+    X, Y = pictorial_data
+    model = PictorialStructure(min_deformation=1.0)
+    optimum = OneSlackSSVM(model, C=0.1, tol=1e-8).fit(X, Y).objective(X, Y)
+    sgd = SubgradientSSVM(model, C=0.1, max_iter=30, random_state=0).fit(X, Y)
+    assert sgd.history_["dual"][-1] <= optimum * (1 + 1e-9)
+    assert sgd.history_["dual"][-1] >= 0.99 * optimum
