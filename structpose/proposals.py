@@ -30,10 +30,11 @@ from .candidates import (CHUNK, Proposals, grid_offsets, image_median, person_de
                          subgrid_offsets)
 from .skeleton import K2HGD, Skeleton
 from .utils.progress import progress
-from .utils.validation import (check_consistent_samples, check_depth_images, check_joints,
-                               check_positive)
+from .utils.validation import (check_bool, check_consistent_samples, check_depth_images,
+                               check_joints, check_positive)
 
-__all__ = ["gaussian_heatmaps", "augment", "HeatmapFCN", "PartProposer"]
+__all__ = ["gaussian_heatmaps", "augment", "mirror_heatmaps", "heatmap_peaks", "HeatmapFCN",
+           "PartProposer"]
 
 
 def gaussian_heatmaps(joints, heatmap_shape, *, stride, offset, sigma):
@@ -227,6 +228,17 @@ class PartProposer(TransformerMixin, BaseEstimator):
     keep_heatmaps : bool, default=True
         Whether :meth:`transform` stores the full heat maps on the Proposals
         (float32, ``n_parts * h * w`` values per image).
+    flip_test : bool, default=True
+        Test-time flip averaging: the heat maps used by :meth:`predict`,
+        :meth:`predict_heatmaps` and :meth:`transform` are the mean of the
+        image's maps and of its left-right mirror's maps, mirrored back and
+        with left/right parts swapped (:func:`mirror_heatmaps`). Costs a second
+        network pass (about twice the FCN time). Read at inference only, so it
+        can be switched on a fitted proposer; proposers pickled before this
+        parameter existed load with ``False`` (their old behaviour). On 200
+        hard validation images it raised the arg-max PDJ at 0.05/0.10/0.15/0.20
+        from 22.2/47.4/60.1/66.8 % to 23.4/49.3/61.5/68.2 %
+        (``benchmarks/bench_proposals.py``).
     device : str or torch.device, default="auto"
         ``"auto"`` uses CUDA when available.
     random_state : int, RandomState instance or None, default=None
@@ -261,7 +273,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
                  weight_decay=5e-4,
                  batch_size=20, sigma=4.0, window=17, spacing=2, box_size=10, max_shift=16,
                  width=16, validation_fraction=0.1, n_iter_no_change=3, tol=1e-3,
-                 keep_heatmaps=True, device="auto", random_state=None, verbose=0):
+                 keep_heatmaps=True, flip_test=True, device="auto",
+                 random_state=None, verbose=0):
         self.skeleton = skeleton
         self.n_epochs = n_epochs
         self.solver = solver
@@ -279,6 +292,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         self.n_iter_no_change = n_iter_no_change
         self.tol = tol
         self.keep_heatmaps = keep_heatmaps
+        self.flip_test = flip_test
         self.device = device
         self.random_state = random_state
         self.verbose = verbose
@@ -298,6 +312,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         for name in ("momentum", "weight_decay", "tol"):
             check_positive(getattr(self, name), name, allow_zero=True)
         check_positive(self.max_shift, "max_shift", integer=True, allow_zero=True)
+        check_bool(self.flip_test, "flip_test")
         if not 0 < self.validation_fraction < 1:
             raise ValueError(f"validation_fraction must be in (0, 1), got "
                              f"{self.validation_fraction!r}")
@@ -336,6 +351,10 @@ class PartProposer(TransformerMixin, BaseEstimator):
         if n_val < 1 or n_val >= n_samples:
             raise ValueError(f"validation_fraction={self.validation_fraction} of {n_samples} "
                              "images leaves an empty training or validation split")
+        if n_samples - n_val == 1 and _lowest_resolution((height, width)) == (1, 1):
+            # batch norm needs more than one value per channel in training
+            raise ValueError(f"X: one training image of {height}x{width} pixels is too little "
+                             "to train on (the deepest layer sees 1x1); use more or larger images")
         rng = check_random_state(self.random_state)
         order = rng.permutation(n_samples)
         val_idx, train_idx = order[:n_val], order[n_val:]
@@ -361,6 +380,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
                 total = 0.0
                 for start in range(0, len(shuffled), self.batch_size):
                     batch = torch.from_numpy(shuffled[start:start + self.batch_size])
+                    if len(batch) == 1 and _lowest_resolution((height, width)) == (1, 1):
+                        continue        # batch norm cannot train on one value per channel
                     flip = torch.rand(len(batch), generator=generator) < 0.5
                     shift = torch.randint(-self.max_shift, self.max_shift + 1, (len(batch), 2),
                                           generator=generator)
@@ -413,15 +434,20 @@ class PartProposer(TransformerMixin, BaseEstimator):
                                 weight_decay=self.weight_decay)
 
     def _loss(self, network, images, joints, heat_shape):
-        targets = gaussian_heatmaps(joints, heat_shape, stride=network.stride,
-                                    offset=network.offset, sigma=self.sigma)
+        return self._heatmap_loss(network(images[:, None]), joints)
+
+    def _heatmap_loss(self, heatmaps, joints):
+        """The FCN's training loss of heat maps (B, K, h, w) against joints (B, K, 2) pixels."""
+        targets = gaussian_heatmaps(joints, heatmaps.shape[-2:], stride=HeatmapFCN.stride,
+                                    offset=HeatmapFCN.offset, sigma=self.sigma)
         # Sum over heat-map pixels, mean over images and parts: the squared
         # distance between heat maps, whatever their resolution.
-        return ((network(images[:, None]) - targets) ** 2).sum((-2, -1)).mean()
+        return ((heatmaps - targets) ** 2).sum((-2, -1)).mean()
 
     # -- inference ------------------------------------------------------------
     def _check_X(self, X):
         check_is_fitted(self, "network_")
+        check_bool(self.flip_test, "flip_test")
         X = check_depth_images(X, "X")
         self._check_window(X.shape[1:])
         return X
@@ -438,7 +464,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         -------
         heatmaps : ndarray of shape (n_samples, n_parts, h, w), float32
             Heat-map pixel ``(i, j)`` sits at input pixel
-            ``(1.5 + 4 j, 1.5 + 4 i)``.
+            ``(1.5 + 4 j, 1.5 + 4 i)``; flip-averaged when ``flip_test``.
         """
         X = self._check_X(X)
         return np.concatenate(list(self._heatmap_chunks(X)))
@@ -446,11 +472,19 @@ class PartProposer(TransformerMixin, BaseEstimator):
     def _heatmap_chunks(self, X):
         device = resolve_device(self.device)
         network = fold_batch_norm(to_device(self.network_, device))
+        width = X.shape[-1]
         with torch.inference_mode():
             for start in range(0, len(X), CHUNK):
                 batch = torch.from_numpy(np.require(X[start:start + CHUNK, None],
                                                     requirements="W")).to(device)
-                yield network(batch).float().cpu().numpy()
+                heat = network(batch).float().cpu().numpy()
+                if self.flip_test:
+                    # Two passes rather than one of a doubled batch: same peak memory.
+                    mirrored = network(batch.flip(-1)).float().cpu().numpy()
+                    heat = 0.5 * (heat + mirror_heatmaps(
+                        mirrored, width, self.skeleton.flip_permutation,
+                        stride=network.stride, offset=network.offset))
+                yield heat
 
     def _peaks(self, heatmaps):
         """(n, K, 2) sub-pixel arg-max of each heat map, in input pixels."""
@@ -560,6 +594,11 @@ class PartProposer(TransformerMixin, BaseEstimator):
     def __getstate__(self):
         return cpu_state(self.__dict__, ["network_"])
 
+    def __setstate__(self, state):
+        # Pickled before flip_test existed: keep predicting as it did then.
+        state.setdefault("flip_test", False)
+        super().__setstate__(state)
+
 
 def augment(images, joints, flip, shift, flip_permutation):
     """Horizontal flips and translations of a batch of depth images and joints.
@@ -596,6 +635,110 @@ def augment(images, joints, flip, shift, flip_permutation):
     return images, joints + shift.to(joints.dtype)[:, None, :]
 
 
+def mirror_heatmaps(heatmaps, image_width, flip_permutation, *, stride=4, offset=1.5):
+    """Heat maps of a left-right mirrored image, expressed on the original image.
+
+    Mirroring maps input column ``u`` to ``image_width - 1 - u``, so heat-map
+    column ``j`` (at ``u = offset + stride * j``) of the mirrored image's maps
+    lies at column ``c - j`` of the original's, ``c = (image_width - 1 -
+    2 offset) / stride``. With the FCN's stride 4 and offset 1.5, ``c = w - 1``
+    (an exact reversal of the columns) when the width is a multiple of 4 (e.g.
+    256 -> 64 columns); otherwise ``c`` is fractional and the columns are
+    interpolated linearly (nearest border column beyond the edges). Parts are
+    relabelled with ``flip_permutation`` (a mirrored left hand is a right hand).
+
+    Parameters
+    ----------
+    heatmaps : ndarray of shape (n_samples, n_parts, h, w)
+        Heat maps of the mirrored images.
+    image_width : int
+        Width of the input images, in pixels.
+    flip_permutation : array-like of shape (n_parts,), int
+        ``Skeleton.flip_permutation``.
+    stride, offset : float
+        Heat-map pixel ``(i, j)`` sits at input pixel
+        ``(offset + stride * j, offset + stride * i)``.
+
+    Returns
+    -------
+    heatmaps : ndarray of shape (n_samples, n_parts, h, w)
+        Same dtype; part ``k``, column ``j`` is the mirrored map of part
+        ``flip_permutation[k]`` at the column that mirrors onto ``j``. The map
+        is an involution when ``c`` is an integer.
+    """
+    heatmaps = np.asarray(heatmaps)
+    w = heatmaps.shape[-1]
+    swapped = heatmaps[:, np.asarray(flip_permutation)]
+    centre = (image_width - 1 - 2 * offset) / stride
+    if centre == w - 1:
+        return swapped[..., ::-1].copy()
+    x = np.clip(centre - np.arange(w), 0, w - 1)
+    x0 = np.minimum(np.floor(x).astype(np.intp), w - 1)
+    x1 = np.minimum(x0 + 1, w - 1)
+    fraction = (x - x0).astype(heatmaps.dtype)
+    return swapped[..., x0] * (1 - fraction) + swapped[..., x1] * fraction
+
+
+def heatmap_peaks(heatmaps, n_peaks, *, radius, stride=4, offset=1.5):
+    """The strongest well-separated local maxima of each heat map (non-maximum suppression).
+
+    Local maxima (at least their 8 neighbours) are taken greedily by value,
+    each dropping the maxima within ``radius`` of it. The first peak is the
+    arg-max, at the same sub-pixel position as the one
+    :meth:`PartProposer.transform` centres its grid on; the others are where a
+    wrong arg-max most often leaves the true joint (measured in
+    ``benchmarks/bench_proposals.py``).
+
+    Parameters
+    ----------
+    heatmaps : ndarray of shape (n_samples, n_parts, h, w)
+    n_peaks : int
+        Peaks per map.
+    radius : float
+        Suppression radius, in heat-map pixels (``stride`` input pixels each).
+    stride, offset : float
+        Heat-map pixel ``(i, j)`` sits at input pixel
+        ``(offset + stride * j, offset + stride * i)``.
+
+    Returns
+    -------
+    uv : ndarray of shape (n_samples, n_parts, n_peaks, 2)
+        Sub-pixel ``(u, v)`` of the peaks in input pixels, strongest first;
+        where a map has fewer than ``n_peaks`` such maxima, the missing ones
+        repeat the first.
+    valid : ndarray of shape (n_samples, n_parts, n_peaks), bool
+        False where a peak is such a repeat.
+    """
+    check_positive(n_peaks, "n_peaks", integer=True)
+    check_positive(radius, "radius", allow_zero=True)
+    heatmaps = np.asarray(heatmaps, dtype=np.float64)
+    n, k, h, w = heatmaps.shape
+    maps = heatmaps.reshape(n * k, h, w)
+    padded = np.pad(maps, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
+    neighbours = np.max([padded[:, 1 + di:1 + di + h, 1 + dj:1 + dj + w]
+                         for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj], axis=0)
+    score = np.where(maps >= neighbours, maps, -np.inf).reshape(n * k, -1)
+    rows, cols = np.divmod(np.arange(h * w), w)
+    uv = np.empty((n * k, n_peaks, 2))
+    valid = np.empty((n * k, n_peaks), bool)
+    for p in range(n_peaks):
+        best = score.argmax(-1)
+        valid[:, p] = np.isfinite(score[np.arange(n * k), best])
+        i, j = np.divmod(best, w)
+        uv[:, p] = offset + stride * (np.stack([j, i], -1) + subgrid_offsets(maps, i, j))
+        score[(rows - i[:, None]) ** 2 + (cols - j[:, None]) ** 2 <= radius ** 2] = -np.inf
+    uv[~valid] = np.broadcast_to(uv[:, :1], uv.shape)[~valid]
+    return uv.reshape(n, k, n_peaks, 2), valid.reshape(n, k, n_peaks)
+
+
 def _chunks(indices, size):
     for start in range(0, len(indices), size):
         yield indices[start:start + size]
+
+
+def _lowest_resolution(image_shape):
+    """(h, w) of the FCN's deepest feature maps (three stride-2 layers) for an image size."""
+    h, w = image_shape
+    for _ in range(3):
+        h, w = (h + 1) // 2, (w + 1) // 2
+    return h, w

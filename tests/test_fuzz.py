@@ -9,6 +9,7 @@ a bug.
 
 import itertools
 import warnings
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -311,7 +312,9 @@ def test_part_proposer(torch_one_thread, data):
 
 # -- the command line --------------------------------------------------------------------------
 class _FakeModel:
-    skeleton = K2HGD
+    """Stands in for a fitted StructPose (the skeleton lives on its structured stage)."""
+
+    structure_ = SimpleNamespace(skeleton=K2HGD)
 
     def predict(self, X):
         X = check_depth_images(X)

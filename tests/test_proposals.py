@@ -1,19 +1,22 @@
 """Tests for the FCN proposal stage and the Proposals container."""
 
+import copy
 import pickle
 import warnings
 
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.model_selection import KFold
 from sklearn.utils import _safe_indexing
 
 from structpose._torch import fold_batch_norm
-from structpose.candidates import Proposals, check_proposals, read_depth
-from structpose.proposals import HeatmapFCN, PartProposer, augment, gaussian_heatmaps
+from structpose.candidates import Proposals, check_proposals, read_depth, subgrid_offsets
+from structpose.proposals import (HeatmapFCN, PartProposer, augment, gaussian_heatmaps,
+                                  heatmap_peaks, mirror_heatmaps)
 from structpose.skeleton import K2HGD
 
 SHAPE = (40, 48)
@@ -239,7 +242,9 @@ def test_predicted_heatmaps_equal_the_eval_mode_network(fitted, data):
     assert stats and max(float((v - 1).abs().max()) for v in stats) > 0.05  # trained statistics
     with torch.no_grad():
         reference = net.eval()(torch.from_numpy(X[:4, None])).numpy()
-    np.testing.assert_allclose(fitted.predict_heatmaps(X[:4]), reference, atol=1e-5, rtol=1e-4)
+    plain = copy.copy(fitted)  # without test-time flip averaging, on the same network
+    plain.flip_test = False
+    np.testing.assert_allclose(plain.predict_heatmaps(X[:4]), reference, atol=1e-5, rtol=1e-4)
     folded = fold_batch_norm(net)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())  # original untouched
@@ -408,3 +413,158 @@ def test_resolve_device():
             resolve_device("cuda")
     with pytest.raises(ValueError, match="device"):
         resolve_device(3)
+
+
+# -- test-time flip averaging -------------------------------------------------
+
+
+class MirrorEquivariantNet(torch.nn.Module):
+    """A heat-map 'network' whose output is exactly mirror-equivariant.
+
+    4x4 average pooling puts heat-map pixel (i, j) at input pixel
+    (1.5 + 4 j, 1.5 + 4 i), like HeatmapFCN; a 3x3 convolution per part whose
+    kernel for the mirror part is the mirrored kernel (symmetric for centre
+    parts) then gives net(mirror(x))[k] == mirror(net(x)[flip_permutation[k]]).
+    """
+
+    stride, offset = 4, 1.5
+
+    def __init__(self, skeleton=K2HGD, seed=0):
+        super().__init__()
+        rng = np.random.default_rng(seed)
+        perm = skeleton.flip_permutation
+        kernels = np.zeros((skeleton.n_joints, 1, 3, 3), np.float32)
+        for k in range(skeleton.n_joints):
+            if perm[k] == k:
+                r = rng.normal(size=(3, 3))
+                kernels[k, 0] = r + r[:, ::-1]
+            elif perm[k] > k:
+                kernels[k, 0] = rng.normal(size=(3, 3))
+                kernels[perm[k], 0] = kernels[k, 0, :, ::-1]
+        self.conv = torch.nn.Conv2d(1, skeleton.n_joints, 3, padding=1, bias=False)
+        self.conv.weight.data = torch.from_numpy(kernels)
+
+    def forward(self, depth):
+        return self.conv(F.avg_pool2d(depth - 2.5, 4))
+
+
+def equivariant_proposer(flip_test):
+    proposer = PartProposer(window=5, spacing=2, device="cpu", flip_test=flip_test)
+    proposer.network_ = MirrorEquivariantNet().eval()
+    return proposer
+
+
+def test_mirror_heatmaps_maps_gaussians_onto_the_mirrored_joints():
+    """Width 256 (a multiple of 4): heat-map column j mirrors exactly onto column 63 - j."""
+    perm = K2HGD.flip_permutation
+    joints = torch.from_numpy(np.random.default_rng(3).uniform(0, 255, (2, 19, 2)))
+    maps = gaussian_heatmaps(joints, (3, 64), stride=4, offset=1.5, sigma=4.0).numpy()
+    mirrored = torch.stack([255 - joints[..., 0], joints[..., 1]], -1)[:, np.array(perm)]
+    expected = gaussian_heatmaps(mirrored, (3, 64), stride=4, offset=1.5, sigma=4.0).numpy()
+    # The mirrored image's maps, brought back: those of the original joints.
+    np.testing.assert_allclose(mirror_heatmaps(expected, 256, perm), maps, atol=1e-12)
+    np.testing.assert_allclose(mirror_heatmaps(maps, 256, perm), expected, atol=1e-12)
+    np.testing.assert_array_equal(mirror_heatmaps(maps, 256, perm)[0, 0, 0],
+                                  maps[0, perm[0], 0, ::-1])
+
+
+def test_mirror_heatmaps_interpolates_when_the_width_is_not_a_multiple_of_4():
+    """Width 254: column j mirrors onto 62.5 - j; the peak still lands on the mirrored joint."""
+    u = np.array([40.3, 101.0, 190.7])
+    joints = torch.from_numpy(np.stack([u, np.full(3, 5.5)], -1)[None])
+    maps = gaussian_heatmaps(joints, (3, 64), stride=4, offset=1.5, sigma=6.0).numpy()
+    back = mirror_heatmaps(maps, 254, np.arange(3))
+    i, j = np.divmod(back[0].reshape(3, -1).argmax(-1), 64)
+    peak_u = 1.5 + 4 * (j + subgrid_offsets(back[0], i, j)[:, 0])
+    np.testing.assert_allclose(peak_u, 253 - u, atol=0.3)
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_flip_averaging_changes_nothing_for_a_mirror_equivariant_network(data, symmetric):
+    X = data[0][:3]
+    if symmetric:
+        X = 0.5 * (X + X[..., ::-1])
+    plain = equivariant_proposer(False).predict_heatmaps(X)
+    averaged = equivariant_proposer(True).predict_heatmaps(X)
+    left, right = K2HGD.index("LeftHand"), K2HGD.index("RightHand")
+    assert np.abs(plain[:, left] - plain[:, right]).max() > 0.1  # parts do differ
+    np.testing.assert_allclose(averaged, plain, rtol=1e-5, atol=1e-6)
+    if not symmetric:  # (a symmetric image's centre-part maps tie at mirrored maxima)
+        np.testing.assert_allclose(equivariant_proposer(True).predict(X)[..., :2],
+                                   equivariant_proposer(False).predict(X)[..., :2], atol=1e-4)
+
+
+def test_flip_averaged_heatmaps_are_the_mean_with_the_mirrored_pass(fitted, data):
+    X = data[0][:4]
+    net = fitted.network_.eval()
+    with torch.no_grad():
+        direct = net(torch.from_numpy(X[:, None])).numpy()
+        mirror = net(torch.from_numpy(X[:, None, :, ::-1].copy())).numpy()
+    expected = 0.5 * (direct + mirror_heatmaps(mirror, X.shape[-1], K2HGD.flip_permutation))
+    assert fitted.flip_test is True  # the default
+    np.testing.assert_allclose(fitted.predict_heatmaps(X), expected, atol=1e-5, rtol=1e-4)
+
+
+def test_flip_averaging_is_mirror_equivariant_by_construction(fitted, data):
+    """Flip-averaged maps of a mirrored image = mirrored, part-swapped maps of the original."""
+    X = data[0][:4]
+    mirrored = np.ascontiguousarray(X[..., ::-1])
+    perm, width = K2HGD.flip_permutation, X.shape[-1]
+    averaged = fitted.predict_heatmaps(X)
+    np.testing.assert_allclose(fitted.predict_heatmaps(mirrored),
+                               mirror_heatmaps(averaged, width, perm), rtol=1e-6, atol=1e-7)
+    pred, pred_mirrored = fitted.predict(X), fitted.predict(mirrored)
+    np.testing.assert_allclose(pred_mirrored[:, :, 0], (width - 1 - pred[:, :, 0])[:, perm],
+                               atol=1e-4)
+    np.testing.assert_allclose(pred_mirrored[:, :, 1], pred[:, perm, 1], atol=1e-4)
+    # Not vacuous: the trained network alone is far from equivariant.
+    plain = copy.copy(fitted)
+    plain.flip_test = False
+    gap = plain.predict_heatmaps(mirrored) - mirror_heatmaps(plain.predict_heatmaps(X), width, perm)
+    assert np.abs(gap).max() > 1e-3
+
+
+def test_flip_test_is_validated_and_old_pickles_load_without_it(fitted, data):
+    X = data[0][:2]
+    bad = copy.copy(fitted)
+    bad.flip_test = "yes"
+    with pytest.raises(TypeError, match="flip_test must be True or False"):
+        bad.predict(X)
+    with pytest.raises(TypeError, match="flip_test must be True or False"):
+        small_proposer(flip_test=1).fit(*data)
+    state = fitted.__getstate__()
+    del state["flip_test"]  # as pickled before the parameter existed
+    old = PartProposer.__new__(PartProposer)
+    old.__setstate__(state)
+    assert old.flip_test is False
+    np.testing.assert_allclose(old.predict_heatmaps(X), copy.copy(old).predict_heatmaps(X))
+    assert old.get_params()["flip_test"] is False
+
+
+# -- multi-modal peaks ----------------------------------------------------------------
+
+
+def test_heatmap_peaks_are_separated_local_maxima_strongest_first(fitted):
+    """Three bumps: two 2 px apart (one suppressed at radius 3), one far away."""
+    centres = torch.tensor([[[13.5, 9.5], [21.5, 9.5], [37.5, 25.5]]], dtype=torch.float64)
+    bumps = gaussian_heatmaps(centres, (10, 12), stride=4, offset=1.5, sigma=3.0)[0]
+    maps = (bumps * torch.tensor([1.0, 0.8, 0.5], dtype=torch.float64)[:, None, None]).amax(0)
+    uv, valid = heatmap_peaks(maps[None, None].numpy(), 3, radius=3)
+    np.testing.assert_allclose(uv[0, 0, :2], [[13.5, 9.5], [37.5, 25.5]], atol=0.6)
+    # Only two local maxima survive: the third repeats the first.
+    np.testing.assert_array_equal(valid[0, 0], [True, True, False])
+    np.testing.assert_array_equal(uv[0, 0, 2], uv[0, 0, 0])
+    uv_all, _ = heatmap_peaks(maps[None, None].numpy(), 3, radius=1)
+    np.testing.assert_allclose(uv_all[0, 0, 1], [21.5, 9.5], atol=0.6)
+
+
+def test_first_heatmap_peak_is_the_proposal_grid_centre(fitted, data):
+    X = data[0][:4]
+    maps = fitted.predict_heatmaps(X)
+    uv, valid = heatmap_peaks(maps, 2, radius=2)
+    np.testing.assert_allclose(uv[:, :, 0], fitted.predict(X)[..., :2], atol=1e-9)
+    assert valid[:, :, 0].all()
+    far = np.linalg.norm(uv[:, :, 1] - uv[:, :, 0], axis=-1)[valid[:, :, 1]]
+    # More than the radius (2 heat-map px = 8 input px) apart, less each peak's sub-pixel
+    # refinement (at most half a heat-map pixel per axis: 2 sqrt(2) input px).
+    assert far.size and far.min() > 8 - 2 * 2 * np.sqrt(2)
