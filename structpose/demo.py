@@ -16,6 +16,7 @@ The report folder holds ``results.json`` (every number), ``pdj_curves.png``,
 import hashlib
 import json
 import os
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,12 +35,14 @@ class DemoConfig:
     """Sizes of one demo run, and the estimator parameters it changes.
 
     ``params`` are nested ``StructPose`` parameters applied on top of the
-    defaults (the full demo changes none).
+    defaults (the full demo changes none); ``joint_rounds`` is used by the
+    "Full, joint" row only.
     """
 
     n_train: int
     n_test: int
     params: tuple = ()
+    joint_rounds: int = 1
 
 
 DEFAULT = DemoConfig(n_train=1000, n_test=200)
@@ -124,7 +127,11 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     estimator; the ablation rows reuse its fitted stages: the FCN's arg-max
     (``proposer_.predict``), and clones of its structured stage refitted on
     the same appearance features without pairwise terms ("FCN+MatchNet")
-    and on the heat feature alone for dense inference ("Dense PS").
+    and on the heat feature alone for dense inference ("Dense PS"). The
+    "Full, joint" row is the same estimator with ``joint_rounds`` rounds of
+    inference-embedded joint training (its trained networks come from a
+    cache, so only the structured stage and the joint rounds are fitted
+    again).
 
     Parameters
     ----------
@@ -157,7 +164,10 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     say = print if verbose else (lambda *a, **k: None)
-    model = StructPose(random_state=random_state, n_jobs=n_jobs, verbose=verbose)
+    # the cache lets the joint-training row reuse the cascade's trained networks
+    cache = tempfile.TemporaryDirectory(prefix="structpose-demo-")
+    model = StructPose(memory=cache.name, random_state=random_state, n_jobs=n_jobs,
+                       verbose=verbose)
     model = _with_params(model, dict(config.params))
     model.check_params()
 
@@ -179,7 +189,13 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     say("      duality gap per CCCP round: "
         + ", ".join(f"{100 * r['relative_gap']:.2f} %" for r in rounds))
 
-    say("[2/3] ablations: the same stages, structured stage refitted without pairwise terms "
+    say(f"[2/3] joint training: clone(model).set_params(joint_rounds={config.joint_rounds})"
+        ".fit(X, y), the networks from the cache")
+    start = time.perf_counter()
+    joint = clone(model).set_params(joint_rounds=config.joint_rounds).fit(X, y)
+    t_joint = time.perf_counter() - start
+    cache.cleanup()
+    say("      ablations: the same stages, structured stage refitted without pairwise terms "
         "and on the heat feature alone")
     subset = model.structure_subset_
     train_features = model.appearance_.transform(model.proposer_.transform(X[subset]))
@@ -195,10 +211,11 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     test_features, t_app = _timed(model.appearance_.transform, test_proposals)
     _, t_dp = _timed(structure.predict, test_features)
     unary_pred = unary_only.predict(test_features)
+    joint_pred = joint.predict(X_test)
     dense_pred, t_dense = _timed(heat_only.predict_dense, test_proposals)
 
     predictions = {"FCN": fcn_pred, "FCN+MatchNet": unary_pred, "Full model": full_pred,
-                   "Dense PS": dense_pred}
+                   "Full, joint": joint_pred, "Dense PS": dense_pred}
     results = {"config": {"n_train": config.n_train, "n_test": config.n_test,
                           "random_state": random_state, "changed_parameters": dict(config.params)},
                "thresholds": list(PAPER_THRESHOLDS), "methods": {}}
@@ -217,7 +234,10 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
         "dense PS inference": _per_image(t_dense, n),
     }
     results["seconds_per_image"] = timing
-    results["training_seconds"] = {"StructPose.fit": t_fit}
+    results["training_seconds"] = {"StructPose.fit": t_fit,
+                                   "joint training (networks from the cache)": t_joint}
+    results["joint_training"] = {"joint_rounds": config.joint_rounds,
+                                 "joint_weight": joint.joint_weight, "history": joint.history_}
     results["structured_learner"] = {
         "learner": str(structure.learner), "C": structure.C,
         "n_training_images": int(structure.n_training_samples_),

@@ -140,6 +140,10 @@ class PictorialStructureSVM(BaseEstimator):
     tol : float, default=None
         Relative duality gap at which each CCCP round's solve stops; None
         means 0.01 for a named learner and the instance's own ``tol``.
+    warm_start : bool, default=False
+        Start CCCP from the previous fit's weights (its first imputation and
+        first solve) when refitting on features of the same names, e.g. on
+        the new features of a joint-training round.
     max_samples : int or None, default=300
         The structured SVM (a few hundred weights) learns from at most this
         many images, drawn without replacement by ``random_state``; its cost
@@ -185,8 +189,9 @@ class PictorialStructureSVM(BaseEstimator):
     def __init__(self, skeleton=K2HGD, *, learner="dual_cd", C=0.01, loss="distance", tau=0.2,
                  loss_scale=0.1, loss_dims=2, latent_radius=0.05, pairwise=True,
                  unary_features=None, min_deformation=0.001, min_heat_weight=0.2,
-                 max_cccp_iter=5, max_iter=None, tol=None, max_samples=300, inference="auto",
-                 refine=True, camera=None, n_jobs=None, random_state=None, verbose=0):
+                 max_cccp_iter=5, max_iter=None, tol=None, warm_start=False, max_samples=300,
+                 inference="auto", refine=True, camera=None, n_jobs=None, random_state=None,
+                 verbose=0):
         self.skeleton = skeleton
         self.learner = learner
         self.C = C
@@ -202,6 +207,7 @@ class PictorialStructureSVM(BaseEstimator):
         self.max_cccp_iter = max_cccp_iter
         self.max_iter = max_iter
         self.tol = tol
+        self.warm_start = warm_start
         self.max_samples = max_samples
         self.inference = inference
         self.refine = refine
@@ -227,6 +233,7 @@ class PictorialStructureSVM(BaseEstimator):
             raise ValueError(f"loss_dims must be 2 or 3, got {self.loss_dims!r}")
         check_positive(self.latent_radius, "latent_radius", allow_zero=True)
         check_bool(self.pairwise, "pairwise")
+        check_bool(self.warm_start, "warm_start")
         check_bool(self.refine, "refine")
         if self.unary_features is not None:
             if isinstance(self.unary_features, str) or not all(
@@ -281,6 +288,41 @@ class PictorialStructureSVM(BaseEstimator):
                              f"({names}); missing {missing}")
         return features[..., [names.index(f) for f in wanted]], wanted
 
+    def _observed(self, proposals, joints, depth_offset, camera):
+        """True joints in the model frame, surface-depth corrected: the latent model's Z."""
+        corrected = joints.copy()
+        corrected[..., 2] -= depth_offset
+        return camera.to_model_frame(corrected, proposals.person_depth)
+
+    def structured_targets(self, proposals, joints):
+        """The structured model's inputs and labels for ``proposals``, under the fitted weights.
+
+        What the structured hinge of joint training needs (see
+        :mod:`structpose.joint`): the imputed configuration (the best-scoring
+        one among the candidates within ``latent_radius`` of the true joints)
+        and the configuration the loss is measured against.
+
+        Parameters
+        ----------
+        proposals : Proposals
+            With the features the model was fitted on.
+        joints : array-like of shape (n_samples, n_parts, 3)
+
+        Returns
+        -------
+        X : tuple (positions, features)
+            Model-frame positions (n_samples, n_parts, n_candidates, 3) and the
+            selected features (n_samples, n_parts, n_candidates, n_features).
+        Y : int ndarray of shape (n_samples, 2, n_parts)
+            ``Y[:, 0]`` the imputed target, ``Y[:, 1]`` the loss reference.
+        """
+        proposals, X = self._inference_inputs(proposals)
+        joints = check_joints(joints, self.skeleton.n_joints, "joints")
+        check_consistent_samples(proposals=proposals, joints=joints)
+        camera = self.check_image_shape(proposals.depth.shape[1:])
+        Z = self._observed(proposals, joints, self.depth_offset_, camera) - self.anchors_
+        return X, self.model_.batch_latent(X, Z, self.coef_)
+
     def _model_inputs(self, proposals, anchors):
         features, names = self._features(proposals)
         camera = self.check_image_shape(proposals.depth.shape[1:])
@@ -331,18 +373,19 @@ class PictorialStructureSVM(BaseEstimator):
         camera = self.check_image_shape(proposals.depth.shape[1:])
         subset = training_subset(len(proposals), self.max_samples, self.random_state)
         proposals, joints = proposals[subset], joints[subset]
-        person = proposals.person_depth
-        surface = read_depth(proposals.depth, joints[..., :2], person)
+        surface = read_depth(proposals.depth, joints[..., :2], proposals.person_depth)
         depth_offset = np.median(joints[..., 2] - surface, axis=0)
-        corrected = joints.copy()
-        corrected[..., 2] -= depth_offset
-        Z = camera.to_model_frame(corrected, person)
+        Z = self._observed(proposals, joints, depth_offset, camera)
         # Per-part anchors make every edge's offset zero-mean, so that the
         # deformation weights stay small (the regulariser would otherwise
         # pay for encoding the mean limb offsets in the linear terms).
         root = self.skeleton.root
         anchors = np.mean(Z - Z[:, root:root + 1], axis=0)
         X, feature_names = self._model_inputs(proposals, anchors)
+        init = None
+        if (self.warm_start and getattr(self, "feature_names_", None) == feature_names
+                and self.coef_.shape[0] > 0):
+            init = self.coef_
         model = PictorialStructure(
             self.skeleton, loss=self.loss, tau=self.tau, scale=self.loss_scale / MODEL_UNIT,
             loss_dims=self.loss_dims,
@@ -351,7 +394,7 @@ class PictorialStructureSVM(BaseEstimator):
             latent_radius=self.latent_radius / MODEL_UNIT, pairwise=self.pairwise,
             method=self.inference)
         learner = LatentSSVM(self._make_learner(model), max_cccp_iter=self.max_cccp_iter,
-                             verbose=self.verbose).fit(X, Z - anchors)
+                             verbose=self.verbose).fit(X, Z - anchors, init=init)
         # assigned only now: a failed fit leaves a fitted estimator as it was
         self.depth_offset_, self.anchors_ = depth_offset, anchors
         self.feature_names_ = feature_names
@@ -501,6 +544,18 @@ class StructPose(BaseEstimator):
         be the proposer's.
     n_rounds : int, default=1
         Rounds of the cascade (see above).
+    joint_rounds : int, default=0
+        Rounds of inference-embedded joint training after the cascade (the
+        paper's Algorithm 1, :func:`structpose.joint.joint_round`): each
+        fine-tunes the FCN and the two-tower network on their own losses plus
+        ``joint_weight`` times the structured hinge, then refits the
+        structured stage warm-started. Stops earlier when the total objective
+        decreases by less than ``joint_tol`` of its value. 0: the cascade
+        only, which was as good on the validation set (``benchmarks/RESULTS.md``).
+        Needs ``n_rounds=1``.
+    joint_weight : float, default=1.0
+        ``lambda`` of joint training.
+    joint_tol : float, default=1e-3
     memory : str, Path, joblib.Memory or None, default=None
         Cache of the fitted networks (as in ``sklearn.pipeline.Pipeline``):
         a fit with the same data and the same proposer/appearance parameters
@@ -525,16 +580,26 @@ class StructPose(BaseEstimator):
         One structured stage per round.
     structure_subset_ : int ndarray of shape (n_structured,)
         Indices of the training images the structured stages learned from.
+    history_ : list of dict
+        Joint training, per round (round 0: the cascade): the objective terms
+        (``"fcn_mse"``, ``"appearance_ce"``, ``"hinge"``, ``"structured_objective"``,
+        ``"total"``) and ``"held_out_pdj"``, the PDJ at the paper's thresholds on
+        up to 100 training images outside ``structure_subset_``. Empty
+        without joint training.
     image_shape_ : tuple of int
         ``(height, width)`` of the training images; ``predict`` requires it.
     """
 
     def __init__(self, proposer=None, appearance=None, structure=None, *, n_rounds=1,
-                 memory=None, n_jobs=None, random_state=None, verbose=0):
+                 joint_rounds=0, joint_weight=1.0, joint_tol=1e-3, memory=None, n_jobs=None,
+                 random_state=None, verbose=0):
         self.proposer = proposer
         self.appearance = appearance
         self.structure = structure
         self.n_rounds = n_rounds
+        self.joint_rounds = joint_rounds
+        self.joint_weight = joint_weight
+        self.joint_tol = joint_tol
         self.memory = memory
         self.n_jobs = n_jobs
         self.random_state = random_state
@@ -577,6 +642,12 @@ class StructPose(BaseEstimator):
             shared settings applied.
         """
         check_positive(self.n_rounds, "n_rounds", integer=True)
+        check_positive(self.joint_rounds, "joint_rounds", integer=True, allow_zero=True)
+        check_positive(self.joint_weight, "joint_weight", allow_zero=True)
+        check_positive(self.joint_tol, "joint_tol", allow_zero=True)
+        if self.joint_rounds and self.n_rounds != 1:
+            raise ValueError(f"joint_rounds={self.joint_rounds} needs n_rounds=1, got "
+                             f"n_rounds={self.n_rounds}")
         if self.memory is not None and not isinstance(self.memory, (str, Path)) \
                 and not hasattr(self.memory, "cache"):
             raise TypeError(f"memory must be a folder path or a joblib.Memory, got "
@@ -639,12 +710,54 @@ class StructPose(BaseEstimator):
                 proposals = proposer.transform(X_s, centres=structures[-1].predict(features))
             features = appearance.transform(proposals)
             structures.append(clone(structure).fit(features, y_s))
+        history = []
+        if self.joint_rounds:
+            proposer, appearance, structures, history = self._joint_training(
+                proposer, appearance, structures[0], X, y, subset)
         # assigned only now: a failed fit leaves a fitted estimator as it was
         self.proposer_, self.appearance_ = proposer, appearance
         self.structures_, self.structure_ = structures, structures[-1]
         self.structure_subset_ = subset
+        self.history_ = history
         self.image_shape_ = X.shape[1:]
         return self
+
+    def _joint_training(self, proposer, appearance, structure, X, y, subset):
+        """Algorithm 1's rounds after the cascade; returns the stages and ``history_``."""
+        from .joint import joint_round, structured_objective
+        from .metrics import pdj_curve
+        from .utils.progress import progress
+
+        # PDJ on training images the structured stage did not see (at most 100)
+        held = np.setdiff1d(np.arange(len(X)), subset)[:100]
+
+        def record(proposer, appearance, structure, terms):
+            row = dict(terms)
+            if held.size:
+                pred = structure.predict(appearance.transform(proposer.transform(X[held])))
+                row["held_out_pdj"] = pdj_curve(y[held], pred, PAPER_THRESHOLDS,
+                                                skeleton=structure.skeleton)[1].tolist()
+            return row
+
+        features = appearance.transform(proposer.transform(X[subset]))
+        objective, hinge = structured_objective(structure, features, y[subset])
+        history = [record(proposer, appearance, structure,
+                          {"round": 0, "structured_objective": objective, "hinge": hinge})]
+        rng = check_random_state(self.random_state)
+        last = None
+        for r in progress(range(1, self.joint_rounds + 1), verbose=self.verbose,
+                          desc="joint training"):
+            proposer, appearance, structure, terms = joint_round(
+                proposer, appearance, structure, X[subset], y[subset],
+                appearance.template_labels_[subset], weight=self.joint_weight,
+                random_state=rng, device=proposer.device)
+            total = terms["fcn_mse"] + terms["appearance_ce"] + self.joint_weight * terms["hinge"]
+            history.append(record(proposer, appearance, structure,
+                                  dict(terms, round=r, total=total)))
+            if last is not None and last - total <= self.joint_tol * abs(total):
+                break
+            last = total
+        return proposer, appearance, [structure], history
 
     def predict(self, X):
         """Joints of each image.

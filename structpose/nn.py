@@ -143,7 +143,11 @@ class _StructuredHinge(torch.autograd.Function):
     @staticmethod
     def forward(ctx, unary, deformation, positions, skeleton, y_true, options):
         u, pos, W, skeleton, y_true = _inputs(unary, positions, deformation, skeleton, y_true)
-        y_hat, augmented = loss_augmented_max_sum(u, pos, W, skeleton, y_true, **options)
+        options = dict(options)
+        reference = options.pop("reference")
+        reference = y_true if reference is None else check_configs(
+            reference, *u.shape, name="reference")
+        y_hat, augmented = loss_augmented_max_sum(u, pos, W, skeleton, reference, **options)
         hinge = augmented - configuration_score(u, pos, W, skeleton, y_true)
         _remember(ctx, unary, deformation)
         ctx.n = u.shape[2]
@@ -196,8 +200,8 @@ class _StructuredCRF(torch.autograd.Function):
 
 
 def structured_hinge(unary, positions, deformation, skeleton, y_true, *, loss="hamming",
-                     scale=None, tau=0.2, loss_positions=None, method="auto"):
-    """Structured hinge ``max_y [loss(y_true, y) + s(y)] - s(y_true)`` per image, exactly.
+                     scale=None, tau=0.2, loss_positions=None, method="auto", reference=None):
+    """Structured hinge ``max_y [loss(reference, y) + s(y)] - s(y_true)`` per image, exactly.
 
     Parameters
     ----------
@@ -216,6 +220,11 @@ def structured_hinge(unary, positions, deformation, skeleton, y_true, *, loss="h
     scale, tau, loss_positions, method
         As in :func:`~structpose.inference.loss_augmented_max_sum`
         (constants).
+    reference : array-like of int, shape (B, K), default=None
+        Configuration the loss is measured against, when it is not the target
+        ``y_true`` (a latent structural SVM's target is the imputed
+        configuration, its loss is measured against the candidates nearest to
+        the true joints). None: ``y_true``.
 
     Returns
     -------
@@ -226,7 +235,8 @@ def structured_hinge(unary, positions, deformation, skeleton, y_true, *, loss="h
     """
     _check_unary(unary)
     options = {"loss": loss, "scale": _constant(scale, "scale"), "tau": tau,
-               "loss_positions": _constant(loss_positions, "loss_positions"), "method": method}
+               "loss_positions": _constant(loss_positions, "loss_positions"), "method": method,
+               "reference": None if reference is None else _constant(reference, "reference")}
     return _StructuredHinge.apply(unary, _deformation_tensor(deformation), positions,
                                   check_skeleton(skeleton), y_true, options)
 
@@ -286,11 +296,13 @@ class StructuredHinge(nn.Module):
         self.skeleton, self.loss, self.tau, self.method = check_skeleton(skeleton), loss, tau, \
             method
 
-    def forward(self, unary, positions, deformation, y_true, *, scale=None, loss_positions=None):
+    def forward(self, unary, positions, deformation, y_true, *, scale=None, loss_positions=None,
+                reference=None):
         """Hinge per image (B,); arguments as in :func:`structured_hinge`."""
         return structured_hinge(unary, positions, deformation, self.skeleton, y_true,
                                 loss=self.loss, scale=scale, tau=self.tau,
-                                loss_positions=loss_positions, method=self.method)
+                                loss_positions=loss_positions, method=self.method,
+                                reference=reference)
 
     def extra_repr(self):
         return f"K={self.skeleton.n_joints}, loss={self.loss!r}, tau={self.tau}, " \

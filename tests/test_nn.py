@@ -84,6 +84,25 @@ def test_hinge_value_matches_brute_force(loss, kw):
         assert (hinge >= 0).all()
 
 
+def test_hinge_with_a_separate_loss_reference_matches_brute_force():
+    # the latent SSVM's hinge: target = imputed configuration, loss against the reference
+    for seed in range(4):
+        unary, pos, W, target = problem(seed)
+        reference = (target + 1) % unary.shape[2]
+        u = torch.tensor(unary, requires_grad=True)
+        hinge = structured_hinge(u, pos, W, SKELETON, target, loss="hamming",
+                                 reference=reference)
+
+        def loss_fn(configs):
+            return configuration_loss(pos, reference, configs, "hamming")
+        y_hat, augmented = brute_force_max_sum(unary, pos, W, SKELETON, loss_fn=loss_fn)
+        expected = augmented - configuration_score(unary, pos, W, SKELETON, target)
+        np.testing.assert_allclose(hinge.detach().numpy(), expected, rtol=1e-12)
+        hinge.sum().backward()
+        n = unary.shape[2]
+        np.testing.assert_array_equal(u.grad.numpy(), np.eye(n)[y_hat] - np.eye(n)[target])
+
+
 def test_hinge_is_zero_with_zero_gradient_at_a_confident_target():
     unary, pos, W, y_true = problem(10)
     unary = unary + 50 * np.eye(3)[y_true]

@@ -227,3 +227,26 @@ def test_millimetre_images_or_labels_fail_before_training(data):
     mm[..., 2] *= 1000
     with pytest.raises(ValueError, match="millimetres"):
         tiny_model().fit(X[:4], mm)
+
+
+def test_joint_training_lowers_its_structured_loss_and_persists(data, tmp_path):
+    X, y = data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model = tiny_model(joint_rounds=1, joint_weight=20.0).fit(X, y)
+    cascade, joint = model.history_
+    assert (cascade["round"], joint["round"]) == (0, 1)
+    # the network steps lower the hinge of the structured weights they were tuned against
+    before, after = joint["networks_hinge"]
+    assert before == pytest.approx(cascade["hinge"]) and after < before
+    assert len(joint["held_out_pdj"]) == 4 and joint["total"] > 0
+    # the tuned networks are new objects; the stages of the cascade are not modified
+    path = tmp_path / "joint.joblib"
+    joblib.dump(model, path)
+    np.testing.assert_array_equal(joblib.load(path).predict(X[:2]), model.predict(X[:2]))
+
+
+def test_joint_training_needs_a_single_cascade_round(data):
+    X, y = data
+    with pytest.raises(ValueError, match="needs n_rounds=1"):
+        tiny_model(joint_rounds=1, n_rounds=2).fit(X[:4], y[:4])

@@ -27,7 +27,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from ..utils.progress import progress
 from ..utils.validation import check_positive
-from .base import BaseSSVM
+from .base import BaseSSVM, SolverState
 
 __all__ = ["LatentSSVM"]
 
@@ -90,8 +90,22 @@ class LatentSSVM(BaseEstimator):
         self.tol = tol
         self.verbose = verbose
 
-    def fit(self, X, Z):
-        """Learn from inputs ``X`` and observed labels ``Z``; returns self."""
+    def fit(self, X, Z, *, init=None):
+        """Learn from inputs ``X`` and observed labels ``Z``.
+
+        Parameters
+        ----------
+        X, Z
+            Inputs and observed labels in the containers of the model.
+        init : ndarray of shape (size_joint_feature,), default=None
+            Weights to impute the first labels with and to start the first
+            solve from (a warm start, e.g. the previous fit's ``coef_`` on
+            new features); None: the model's initial imputation.
+
+        Returns
+        -------
+        self
+        """
         if not isinstance(self.base_learner, BaseSSVM):
             raise TypeError(f"base_learner must be a structpose learner, got "
                             f"{type(self.base_learner).__name__}")
@@ -100,7 +114,14 @@ class LatentSSVM(BaseEstimator):
         learner = clone(self.base_learner)
         learner._check_params()
         Y = learner.model.batch_latent(X, Z, None)
-        history = [_round_record(learner.fit(X, Y))]
+        start = None
+        if init is not None:
+            # the first imputation and the first solve start from the given weights
+            init = learner.model.initialize(X, Y)._check_w(init)
+            Y = learner.model.initialize(X, Y).batch_latent(X, Z, init)
+            start = SolverState(coef=init, dual=None, fingerprint="", psi_true=None,
+                                reference=None)
+        history = [_round_record(learner.fit(X, Y, init=start))]
         w = learner.coef_
         objectives = [learner.objective(X, Y)]
         converged = False

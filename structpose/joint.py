@@ -1,0 +1,267 @@
+"""Inference-embedded joint training: the paper's Algorithm 1 after the cascade.
+
+One round fine-tunes the two networks on their own losses plus ``weight``
+times the structured hinge of the fitted structured model, then refits the
+structured SVM, warm-started, on the new features:
+
+1. FCN step: ``MSE(heat maps) + weight * mean_i hinge_i``. The hinge is
+   :func:`structpose.nn.structured_hinge` (the exact loss-augmented tree DP as
+   a layer) on the unary scores ``w . f`` of every candidate, where the heat
+   feature is the bilinear sample of the network's heat maps at the
+   candidate: its exact subgradient reaches the FCN through the heat of the
+   loss-augmented maximiser and of the target configuration.
+2. Appearance step: ``CE + weight * mean_i hinge_i`` through the match
+   features. The hinge's subgradient on the unaries is ``onehot(y_hat) -
+   onehot(y_target)``, so the match probabilities only of those two
+   candidates per part need a gradient: the layer sees the unaries of every
+   candidate, with a gradient path at those two (same values). The
+   cross-entropy is the pair loss of the same candidates against the
+   template of their part's ground-truth cluster (a match when the
+   candidate's box overlaps the ground truth's by more than the stage's
+   ``iou_threshold``).
+3. Structured step: the structured stage refitted (``warm_start``: CCCP
+   starts from its weights) on the proposals and features of the tuned
+   networks.
+
+Both networks keep their batch-norm statistics (eval mode): the features the
+structured model weighs are those of the inference path, and the small
+fine-tuning batches would make the statistics noisy. Windows stay where
+the cascade put them during a step (the arg-max is not differentiable);
+step 3 recomputes them.
+"""
+
+import copy
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ._torch import resolve_device, seeded
+from .appearance import box_iou
+from .inference import loss_augmented_max_sum
+from .nn import structured_hinge
+
+__all__ = ["joint_round", "structured_objective"]
+
+
+def structured_objective(structure, proposals, joints):
+    """The structured SVM's primal objective on ``proposals`` under its fitted weights.
+
+    ``0.5 ||w||^2 + C sum_i hinge_i``, with the labels imputed under the
+    same weights (the CCCP objective), and its mean hinge.
+
+    Returns
+    -------
+    objective, mean_hinge : float
+    """
+    X, Y = structure.structured_targets(proposals, joints)
+    learner = structure.learner_.base_learner_
+    objective = learner.objective(X, Y, structure.coef_)
+    w = structure.coef_
+    return objective, (objective - 0.5 * w @ w) / (learner.C * len(joints))
+
+
+def _hinge_options(structure, positions):
+    model = structure.model_
+    return dict(loss=model.loss, scale=model.scale, tau=model.tau, method=model.method,
+                loss_positions=positions[..., :model.loss_dims])
+
+
+def _bilinear(maps, uv):
+    """Heat maps (B, K, h, w) sampled at input pixels uv (B, K, n, 2), differentiably.
+
+    The same interpolation as :meth:`PartProposer._sample_heat` (clamped to
+    the map, heat-map pixel ``(i, j)`` at input pixel ``1.5 + 4 (j, i)``).
+    """
+    from .proposals import HeatmapFCN
+
+    B, K, h, w = maps.shape
+    x = ((uv[..., 0] - HeatmapFCN.offset) / HeatmapFCN.stride).clamp(0, w - 1)
+    y = ((uv[..., 1] - HeatmapFCN.offset) / HeatmapFCN.stride).clamp(0, h - 1)
+    x0 = x.floor().long().clamp(0, max(w - 2, 0))
+    y0 = y.floor().long().clamp(0, max(h - 2, 0))
+    x1, y1 = (x0 + 1).clamp(max=w - 1), (y0 + 1).clamp(max=h - 1)
+    fx, fy = x - x0, y - y0
+    flat = maps.reshape(B, K, h * w)
+
+    def at(r, c):
+        return torch.gather(flat, 2, r * w + c)
+
+    top = at(y0, x0) * (1 - fx) + at(y0, x1) * fx
+    bottom = at(y1, x0) * (1 - fx) + at(y1, x1) * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def _batches(n, batch_size, generator):
+    order = torch.randperm(n, generator=generator).numpy()
+    return [order[i:i + batch_size] for i in range(0, n, batch_size)]
+
+
+def _fcn_step(proposer, X, y, proposals, structure, model_X, Y, *, weight, lr, batch_size,
+              generator, device):
+    """Fine-tune a copy of the FCN; returns it and the round's mean (MSE, hinge)."""
+    positions, features = model_X
+    names = structure.feature_names_
+    w = structure.unary_coef_
+    heat = names.index("heat")
+    rest = np.einsum("bknd,kd->bkn", np.delete(features, heat, -1), np.delete(w, heat, 1))
+    w_heat = torch.tensor(w[:, heat], device=device)
+    uv = torch.from_numpy(proposals.positions[..., :2])
+    joints = torch.from_numpy(np.stack([np.clip(y[..., 0], 0, X.shape[2] - 1),
+                                        np.clip(y[..., 1], 0, X.shape[1] - 1)], -1)).float()
+    network = copy.deepcopy(proposer.network_).to(device).eval()
+    optimizer = torch.optim.Adam(network.parameters(), lr=lr)
+    options = _hinge_options(structure, positions)
+    totals = np.zeros(2)
+    for batch in _batches(len(X), batch_size, generator):
+        images = torch.from_numpy(np.require(X[batch], requirements="W"))[:, None].to(device)
+        maps = network(images)
+        mse = proposer._heatmap_loss(maps, joints[batch].to(device))
+        unary = (torch.from_numpy(rest[batch]).to(device)
+                 + w_heat[None, :, None] * _bilinear(maps.double(), uv[batch].to(device)))
+        hinge = structured_hinge(unary, positions[batch], structure.deformation_,
+                                 structure.skeleton, Y[batch, 0], reference=Y[batch, 1],
+                                 **{k: (v[batch] if k == "loss_positions" else v)
+                                    for k, v in options.items()})
+        loss = mse + weight * hinge.mean()
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(network.parameters(), 1.0)
+        optimizer.step()
+        totals += [mse.item() * len(batch), hinge.mean().item() * len(batch)]
+    tuned = copy.copy(proposer)
+    tuned.network_ = network.cpu().eval()
+    return tuned, totals / len(X)
+
+
+def _appearance_step(appearance, proposals, y, labels, structure, model_X, Y, *, weight, lr,
+                     batch_size, generator, device):
+    """Fine-tune a copy of the two-tower network; returns it and the mean (CE, hinge)."""
+    positions, features = model_X
+    names = structure.feature_names_
+    w = structure.unary_coef_
+    n_templates = appearance.templates_.shape[1]
+    match_cols = [names.index(f"match_{t}") for t in range(n_templates)]
+    # per-template weight of a probability: its own feature and the sum feature
+    w_match = w[:, match_cols] + (w[:, [names.index("match_sum")]]
+                                  if "match_sum" in names else 0.0)
+    w_match_t = torch.tensor(w_match, device=device)
+    unary_all = np.einsum("bknd,kd->bkn", features, w)
+    network = copy.deepcopy(appearance.network_).to(device).eval()
+    optimizer = torch.optim.SGD(network.parameters(), lr=lr, momentum=appearance.momentum)
+    templates = torch.from_numpy(appearance.templates_).to(device)       # (K, T, p, p)
+    K, T, p = templates.shape[0], templates.shape[1], templates.shape[2]
+    options = _hinge_options(structure, positions)
+    parts = np.arange(K)
+    totals = np.zeros(2)
+    for batch in _batches(len(y), batch_size, generator):
+        opts = {k: (v[batch] if k == "loss_positions" else v) for k, v in options.items()}
+        y_hat, _ = loss_augmented_max_sum(unary_all[batch], positions[batch],
+                                          structure.deformation_, structure.skeleton,
+                                          Y[batch, 1], **opts)
+        chosen = np.stack([y_hat, Y[batch, 0]], axis=-1)                 # (B, K, 2)
+        B = len(batch)
+        image = np.broadcast_to(batch[:, None, None], chosen.shape)
+        part = np.broadcast_to(parts[None, :, None], chosen.shape)
+        uv = proposals.positions[image, part, chosen, :2]                # (B, K, 2, 2)
+        patches = appearance._patches(proposals.depth, image.ravel(), uv.reshape(-1, 2),
+                                      proposals.peaks[image, part, 2].ravel())
+        emb = network.embed(torch.from_numpy(patches[:, None]).to(device)).flatten(1)
+        emb_t = network.embed(templates.reshape(K * T, 1, p, p)).flatten(1).reshape(K, T, -1)
+        logits = network.match_logits(emb.reshape(B, K, 2, 1, -1), emb_t[None, :, None])
+        probability = logits.softmax(-1)[..., 1]                         # (B, K, 2, T)
+        contribution = (probability.double() * w_match_t[None, :, None]).sum(-1)
+        unary = torch.from_numpy(unary_all[batch]).to(device)
+        index = torch.from_numpy(chosen).to(device)
+        # same values as the fixed features; a gradient path at the two candidates
+        unary = unary.scatter_add(2, index, contribution - contribution.detach())
+        hinge = structured_hinge(unary, positions[batch], structure.deformation_,
+                                 structure.skeleton, Y[batch, 0], reference=Y[batch, 1],
+                                 **opts)
+        target = torch.from_numpy(box_iou(uv, np.rint(y[batch, :, None, :2]),
+                                          proposals.box_size) > appearance.iou_threshold)
+        gt_template = torch.from_numpy(np.broadcast_to(labels[batch][:, :, None],
+                                                       chosen.shape).copy()).to(device)
+        pair_logits = torch.take_along_dim(logits, gt_template[..., None, None], dim=3)
+        ce = F.cross_entropy(pair_logits.reshape(-1, 2), target.reshape(-1).long().to(device))
+        loss = ce + weight * hinge.mean()
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(network.parameters(), 1.0)
+        optimizer.step()
+        totals += [ce.item() * B, hinge.mean().item() * B]
+    tuned = copy.copy(appearance)
+    tuned.network_ = network.cpu().eval()
+    return tuned, totals / len(y)
+
+
+def joint_round(proposer, appearance, structure, X, y, labels, *, weight=1.0, fcn_lr=1e-4,
+                appearance_lr=1e-3, batch_size=20, random_state=None, device="auto"):
+    """One round of Algorithm 1 on the structured stage's training images.
+
+    Parameters
+    ----------
+    proposer, appearance, structure : fitted PartProposer, PartAppearance, PictorialStructureSVM
+        Not modified: the round works on copies.
+    X : ndarray of shape (n_samples, height, width)
+        The images the structured stage learned from, metres.
+    y : ndarray of shape (n_samples, n_parts, 3)
+        Their joints.
+    labels : int ndarray of shape (n_samples, n_parts)
+        The K-means cluster of each ground-truth patch (the appearance
+        stage's ``template_labels_`` of these images).
+    weight : float, default=1.0
+        ``lambda``: weight of the mean structured hinge against each
+        network's own loss.
+    fcn_lr, appearance_lr : float
+        Step sizes of the fine-tuning (Adam for the FCN, SGD with the stage's
+        momentum for the two-tower network, as in their own training).
+    batch_size : int, default=20
+    random_state : int, RandomState or None
+    device : str, default="auto"
+
+    Returns
+    -------
+    proposer, appearance, structure
+        Tuned copies and the refitted structured stage.
+    record : dict
+        ``"fcn_mse"``, ``"fcn_hinge"``, ``"appearance_ce"``,
+        ``"appearance_hinge"`` (means over the round's batches, before each
+        update), ``"networks_hinge"`` (the mean hinge of the *unchanged*
+        structured weights on the features of the same windows before and
+        after the two network steps: what the steps lower) and ``"structured_objective"`` /
+        ``"hinge"`` of the refitted structured stage on the new features.
+    """
+    from sklearn.utils import check_random_state
+
+    rng = check_random_state(random_state)
+    device = resolve_device(device)
+    with seeded(rng, device) as generator:
+        proposals = original = proposer.transform(X)
+        features = appearance.transform(proposals)
+        _, before = structured_objective(structure, features, y)
+        model_X, Y = structure.structured_targets(features, y)
+        proposer, (mse, fcn_hinge) = _fcn_step(
+            proposer, X, y, proposals, structure, model_X, Y, weight=weight, lr=fcn_lr,
+            batch_size=batch_size, generator=generator, device=device)
+        # the appearance step sees the tuned FCN's heat (the cascade's windows)
+        proposals = proposer.transform(X)
+        features = appearance.transform(proposals)
+        model_X, Y = structure.structured_targets(features, y)
+        appearance, (ce, app_hinge) = _appearance_step(
+            appearance, features, y, labels, structure, model_X, Y, weight=weight,
+            lr=appearance_lr, batch_size=batch_size, generator=generator, device=device)
+    # the steps' effect alone: the tuned networks' features of the same candidates (same
+    # windows, and the same peaks, which set the person's depth and so the model frame)
+    centres = original.positions[:, :, original.n_candidates // 2, :2]
+    same = original[:]
+    same.heat = proposer.transform(X, centres=centres).heat
+    _, after = structured_objective(structure, appearance.transform(same), y)
+    features = appearance.transform(proposer.transform(X))
+    # a shallow copy keeps the fitted weights for the warm start; fit replaces them
+    refit = copy.copy(structure).set_params(warm_start=True).fit(features, y)
+    objective, hinge = structured_objective(refit, features, y)
+    return proposer, appearance, refit, {
+        "fcn_mse": float(mse), "fcn_hinge": float(fcn_hinge), "appearance_ce": float(ce),
+        "appearance_hinge": float(app_hinge), "structured_objective": float(objective),
+        "hinge": float(hinge), "networks_hinge": (float(before), float(after))}
