@@ -111,7 +111,7 @@ def test_n_jobs_gives_identical_results(pictorial_data, learner):
 @pytest.mark.parametrize("cls", [NSlackSSVM, OneSlackSSVM, FrankWolfeSSVM, DualCoordinateSSVM])
 def test_warm_start_on_the_same_data_needs_one_certification(multiclass_data, cls):
     X, y = multiclass_data
-    learner = cls(MultiClass(3), C=0.1, warm_start=True).fit(X, y)
+    learner = cls(MultiClass(3), C=0.1, warm_start=True, random_state=0).fit(X, y)
     first = learner.coef_.copy()
     learner.fit(X, y)
     assert learner.n_iter_ == 1
@@ -290,3 +290,42 @@ def test_subgradient_gap_is_certified(multiclass_data, multiclass_optima, pictor
     sgd = SubgradientSSVM(model, C=0.1, max_iter=30, random_state=0).fit(X, Y)
     assert sgd.history_["dual"][-1] <= optimum * (1 + 1e-9)
     assert sgd.history_["dual"][-1] >= 0.99 * optimum
+
+
+_EVERY_LEARNER = [NSlackSSVM, OneSlackSSVM, DualCoordinateSSVM, FrankWolfeSSVM, SubgradientSSVM]
+
+
+@pytest.mark.parametrize("cls", _EVERY_LEARNER)
+def test_empty_data_is_refused_with_no_samples(multiclass_data, pictorial_data, cls):
+    X, y = multiclass_data
+    with pytest.raises(ValueError, match="got no samples"):
+        cls(MultiClass(3)).fit(X[:0], y[:0])
+    X, Y = pictorial_data
+    with pytest.raises(ValueError, match="got no samples"):
+        cls(PictorialStructure()).fit(tuple(a[:0] for a in X), Y[:0])
+
+
+@pytest.mark.parametrize("cls", _EVERY_LEARNER)
+@pytest.mark.parametrize("scale", [1e60, 1e150, 1e200])
+def test_badly_scaled_features_are_refused_before_solving(multiclass_data, cls, scale):
+    X, y = multiclass_data
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")      # no backend noise, no fallback first
+        with pytest.raises(ValueError, match="X is too badly scaled"):
+            cls(MultiClass(3), max_iter=5).fit(X * scale, y)
+
+
+@pytest.mark.parametrize("cls", _EVERY_LEARNER)
+def test_missing_labels_and_n_features_in(multiclass_data, pictorial_data, cls):
+    X, y = multiclass_data
+    with pytest.raises(ValueError, match="requires y to be passed"):
+        cls(MultiClass(3)).fit(X, None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        learner = cls(MultiClass(3), max_iter=2).fit(X, y)
+        assert learner.n_features_in_ == X.shape[1]
+        with pytest.raises(ValueError, match="X has 4 features, but MultiClass is expecting 5"):
+            learner.predict(X[:, :4])
+        # a model whose X is not a feature matrix leaves n_features_in_ unset
+        X, Y = pictorial_data
+        assert not hasattr(cls(PictorialStructure(), max_iter=2).fit(X, Y), "n_features_in_")

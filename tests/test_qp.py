@@ -124,3 +124,86 @@ def test_bad_input_raises(kwargs, match):
         with pytest.raises(ValueError, match=match):
             solve_qp(args["G"], args["b"], args["slack"], args["C"], n_slacks=2,
                      lower_bounds=lower_bounds, solver=solver)
+
+
+@pytest.mark.parametrize("solver", QP_SOLVERS)
+@pytest.mark.parametrize("tol", [0, 0.0, -1e-3, np.nan, np.inf, "1e-3", True])
+def test_non_positive_tol_is_refused(solver, tol):
+    G, b, slack, n_slacks, lb = _random_qp(0)
+    with pytest.raises(ValueError, match="tol must be a positive finite number"):
+        solve_qp(G, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=lb, solver=solver, tol=tol)
+
+
+@pytest.mark.parametrize("solver", QP_SOLVERS)
+@pytest.mark.parametrize("max_iter", [0, -5, 2.5, True])
+def test_max_iter_below_one_is_refused(solver, max_iter):
+    G, b, slack, n_slacks, lb = _random_qp(0)
+    with pytest.raises(ValueError, match="max_iter must be None"):
+        solve_qp(G, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=lb, solver=solver,
+                 max_iter=max_iter)
+
+
+@pytest.mark.parametrize("solver", QP_SOLVERS)
+@pytest.mark.parametrize("scale", [1e50, 1e150, 1e200])
+def test_badly_scaled_inputs_are_refused_with_a_value_error(solver, scale):
+    G, b, slack, n_slacks, lb = _random_qp(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="too badly scaled for float64"):
+            solve_qp(G * scale, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=lb,
+                     solver=solver)
+    with pytest.raises(ValueError, match="lower_bounds are too large"):
+        solve_qp(G, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=np.full(G.shape[1], 1e200),
+                 solver=solver)
+
+
+def test_the_scale_limit_is_on_c_times_the_squared_features():
+    G, b, slack, n_slacks, lb = _random_qp(0)
+    # features of 1e60 with C = 1e-120 pose the problem of C = 1 on G: not refused
+    res = solve_qp(G * 1e60, b, slack, 1e-120, n_slacks=n_slacks, solver="dcd")
+    assert np.isfinite(res.w).all() and res.dual <= res.primal
+
+
+@pytest.mark.parametrize("options, status", [
+    ({"eps_abs": 0.0, "eps_rel": 0.0}, r"OSQPException 2 \(OSQP_SETTINGS_VALIDATION_ERROR: "
+                                       r"ERROR in validate_settings: at least one of eps_abs"),
+    ({"rho": -1.0}, r"OSQPException 2 .*rho must be positive"),
+    ({"no_such_setting": 1}, r"OSQP setup refused: ValueError"),
+])
+def test_osqp_exceptions_fall_back_to_dcd_with_their_status_and_no_output(options, status,
+                                                                        capfd):
+    G, b, slack, n_slacks, lb = _random_qp(5)
+    ref = solve_qp(G, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=lb, solver="dcd",
+                   tol=1e-9)
+    with pytest.warns(QPFallbackWarning, match=status):
+        res = solve_qp(G, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=lb, solver="osqp",
+                       tol=1e-9, solver_options=options)
+    assert res.solver == "dcd" and "OSQP" in res.status
+    assert res.primal == pytest.approx(ref.primal, rel=1e-7)
+    out, err = capfd.readouterr()
+    assert "ERROR" not in out and "ERROR" not in err     # OSQP's C messages were captured
+
+
+def test_cvxpy_solver_exceptions_fall_back_to_dcd():
+    G, b, slack, n_slacks, lb = _random_qp(5)
+    with pytest.warns(QPFallbackWarning, match="CLARABEL raised TypeError"):
+        res = solve_qp(G, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=lb, solver="cvxpy",
+                       solver_options={"solver": "CLARABEL", "no_such_setting": 1})
+    assert res.solver == "dcd"
+
+
+def test_backend_exception_and_failed_fallback_raise_qp_error(monkeypatch):
+    import osqp
+
+    import structpose.learners.qp as qp
+
+    G, b, slack, n_slacks, lb = _random_qp(5)
+    monkeypatch.setattr(qp, "_solve_dcd", lambda G, b, slack, n_slacks, C, lb, w0, alpha0, *a:
+                        (w0, alpha0, False, "max_iter reached", 1))
+    with pytest.warns(QPFallbackWarning):
+        with pytest.raises(QPError, match="OSQPException 2.*'dcd' fallback stopped") as info:
+            solve_qp(G, b, slack, 1.0, n_slacks=n_slacks, lower_bounds=lb, solver="osqp",
+                     solver_options={"eps_abs": 0.0, "eps_rel": 0.0})
+    assert info.value.solver == "osqp"
+    assert info.value.status.startswith("OSQPException 2")
+    assert isinstance(info.value.__cause__, osqp.OSQPException)

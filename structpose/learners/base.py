@@ -26,10 +26,11 @@ import joblib
 import numpy as np
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
-from sklearn.utils import check_random_state
+from sklearn.utils import check_random_state, get_tags
 from sklearn.utils.validation import check_is_fitted
 
 from ..utils.validation import check_positive
+from .qp import MAX_SCALE
 
 __all__ = ["BaseSSVM", "SolverState"]
 
@@ -118,6 +119,10 @@ class BaseSSVM(BaseEstimator):
         Single-sample loss-augmented inferences made.
     converged_ : bool
         Whether the stopping criterion was met before ``max_iter``.
+    n_features_in_ : int
+        Columns of ``X``, where the model takes a feature matrix (its
+        ``n_input_features``; e.g. :class:`~structpose.models.MultiClass`);
+        not set for models with other containers.
     """
 
     def __init__(self, model, C=1.0, max_iter=100, tol=1e-4, warm_start=False, n_jobs=None,
@@ -154,8 +159,13 @@ class BaseSSVM(BaseEstimator):
         if init is not None and not isinstance(init, SolverState):
             raise TypeError(f"init must be a SolverState (a fitted learner's solver_state_), "
                             f"got {type(init).__name__}")
+        if Y is None:
+            raise ValueError(f"{type(self).__name__} requires y to be passed, but the target y "
+                             "is None (pass the labels Y)")
+        self._check_not_empty(X)
         model = self.model.initialize(X, Y)
         X, Y = model.check_X_Y(X, Y)
+        self._check_not_empty(X, model)
         lb = (np.full(model.size_joint_feature, -np.inf) if model.lower_bounds is None
               else np.asarray(model.lower_bounds, dtype=float))
         if init is None and self.warm_start:
@@ -165,6 +175,7 @@ class BaseSSVM(BaseEstimator):
             w0 = np.maximum(init.coef, lb)
         fingerprint = joblib.hash((X, model.get_params()))
         psi_true = model.batch_joint_feature(X, Y)
+        self._check_scale(psi_true)
         reference = model.loss_reference(Y)
         dual = None
         if (init is not None and init.dual is not None and init.fingerprint == fingerprint
@@ -191,6 +202,11 @@ class BaseSSVM(BaseEstimator):
         self.history_ = history
         self.n_iter_ = len(history["time"])
         self.converged_ = bool(converged)
+        n_features = getattr(model, "n_input_features", None)
+        if n_features is not None:
+            self.n_features_in_ = int(n_features)
+        elif hasattr(self, "n_features_in_"):
+            del self.n_features_in_            # left by a fit with another model
         if not converged:
             warnings.warn(f"{type(self).__name__} stopped at max_iter={self.max_iter} before "
                           f"reaching tol={self.tol}; the last relative gap was "
@@ -202,6 +218,38 @@ class BaseSSVM(BaseEstimator):
         check_positive(self.C, "C")
         check_positive(self.max_iter, "max_iter", integer=True)
         check_positive(self.tol, "tol", allow_zero=True)
+
+    def _check_not_empty(self, X, model=None):
+        """Refuse a dataset without samples (every solver needs at least one)."""
+        try:
+            n = (model or self.model).n_samples(X)
+        except (TypeError, AttributeError):
+            return                  # not a container: the model's check names the problem
+        if n == 0:
+            raise ValueError(f"{type(self).__name__}.fit got no samples (X holds 0); at least "
+                             "one sample is required")
+
+    def _check_scale(self, psi_true):
+        """Refuse joint features too large for any solver (see ``qp.MAX_SCALE``)."""
+        with np.errstate(over="ignore"):
+            ratio = self.C * np.einsum("ij,ij->i", psi_true, psi_true).max(initial=0.0)
+        if not ratio <= MAX_SCALE:
+            raise ValueError(
+                f"X is too badly scaled for {type(self).__name__}: C * max_i ||psi(x_i, y_i)||^2 "
+                f"= {ratio:.3g} exceeds {MAX_SCALE:.0e} (largest |psi| "
+                f"{np.abs(psi_true).max():.3g}); rescale the features, e.g. with "
+                "sklearn.preprocessing.StandardScaler")
+
+    def __sklearn_tags__(self):
+        # the model decides what X and Y may be (MultiClass: scikit-learn's
+        # 2-D arrays; other models: their own containers)
+        tags = super().__sklearn_tags__()
+        tags.target_tags.required = True
+        if hasattr(self.model, "__sklearn_tags__"):
+            model_tags = get_tags(self.model)
+            tags.input_tags = model_tags.input_tags
+            tags.target_tags = model_tags.target_tags
+        return tags
 
     @property
     def relative_gap_(self):
@@ -297,10 +345,14 @@ class BaseSSVM(BaseEstimator):
         check_is_fitted(self, "coef_")
         return self.model_.batch_inference(self.model_.check_X(X), self.coef_)
 
-    def score(self, X, Y):
-        """``1 - mean loss`` of the predictions on ``(X, Y)``."""
+    def score(self, X, y):
+        """``1 - mean loss`` of the predictions on ``(X, y)``.
+
+        ``y`` holds labels in the model's container, like ``Y`` of :meth:`fit`;
+        it is named ``y`` because scikit-learn passes it by that keyword.
+        """
         check_is_fitted(self, "coef_")
-        X, Y = self.model_.check_X_Y(X, Y)
+        X, Y = self.model_.check_X_Y(X, y)
         Y_hat = self.model_.batch_inference(X, self.coef_)
         return float(1.0 - np.mean(self.model_.batch_loss(X, Y, Y_hat)))
 

@@ -34,23 +34,64 @@ Fallback: when ``"osqp"`` or ``"cvxpy"`` reports any status other than
 optimal, a :class:`QPFallbackWarning` is issued and the problem is re-solved
 with ``"dcd"`` warm-started from the backend's answer; if that (or ``"dcd"``
 as the chosen backend) does not reach ``tol``, :class:`QPError` is raised. A
-non-optimal answer is never returned silently.
+non-optimal answer is never returned silently. An exception raised by a
+backend library (e.g. ``OSQPException`` when OSQP's KKT factorisation fails
+on badly scaled data) counts as a non-optimal status, named in the warning
+and the error; the messages OSQP's C code prints while it sets up and
+solves (``verbose=False`` silences only its progress output) are captured
+into that status instead of being printed.
 """
 
+import contextlib
+import io
+import numbers
+import threading
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["QP_SOLVERS", "QPResult", "QPError", "QPFallbackWarning", "solve_qp",
+__all__ = ["QP_SOLVERS", "MAX_SCALE", "QPResult", "QPError", "QPFallbackWarning", "solve_qp",
            "qp_primal_dual"]
 
 QP_SOLVERS = ("osqp", "cvxpy", "dcd")
 
+MAX_SCALE = 1e100
+"""Largest ``C * ||G_j||^2`` (``C`` times a squared joint-feature difference)
+that :func:`solve_qp` and the learners accept; beyond it they raise
+ValueError. The solution depends on the features' scale ``s`` only through
+``C s^2``. The backends struggle long before this bound (at ``1e8`` OSQP can
+already need its whole iteration budget) but may still succeed; far past
+``1 / eps`` the weights ``w = G' alpha`` cancel terms larger than themselves
+by more than float64 resolves, and near ``1e300`` the squares overflow, so
+such inputs are refused up front instead of after every backend has spent
+its iteration budget (e.g. features of ``1e50`` and more)."""
+
 
 class QPError(RuntimeError):
-    """A working-set QP could not be solved to the requested accuracy."""
+    """A working-set QP could not be solved to the requested accuracy.
+
+    Attributes
+    ----------
+    solver : str or None
+        The backend that was asked to solve the QP.
+    status : str or None
+        What that backend reported (a status, or the exception it raised).
+    """
+
+    def __init__(self, message, *, solver=None, status=None):
+        super().__init__(message)
+        self.solver = solver
+        self.status = status
+
+
+class _BackendFailure(Exception):
+    """A backend library raised; ``status`` describes it (the cause is chained)."""
+
+    def __init__(self, status):
+        super().__init__(status)
+        self.status = status
 
 
 class QPFallbackWarning(UserWarning):
@@ -125,7 +166,34 @@ def _check_problem(G, b, slack, C, n_slacks, lower_bounds):
         raise ValueError(f"lower_bounds must have shape ({d},), got {lower_bounds.shape}")
     if np.isnan(lower_bounds).any() or (lower_bounds == np.inf).any():
         raise ValueError("lower_bounds must be finite or -inf (no NaN, no +inf)")
+    # C ||G_j||^2 is how far the loss outweighs the regulariser (see MAX_SCALE)
+    with np.errstate(over="ignore"):
+        ratio = C * np.einsum("ij,ij->i", G, G).max(initial=0.0)
+        finite_lb = lower_bounds[np.isfinite(lower_bounds)]
+        lb_ok = np.isfinite(finite_lb @ finite_lb)
+    if not ratio <= MAX_SCALE:
+        raise ValueError(f"the QP is too badly scaled for float64: C * max ||G_j||^2 = "
+                         f"{ratio:.3g} exceeds {MAX_SCALE:.0e} (largest |G| "
+                         f"{np.abs(G).max():.3g}); rescale the joint features")
+    if not lb_ok:
+        raise ValueError(f"lower_bounds are too large for float64 arithmetic (largest "
+                         f"{np.abs(finite_lb).max():.3g}; ||lower_bounds||^2 overflows)")
     return G, b, slack, float(C), int(n_slacks), lower_bounds
+
+
+def _check_accuracy(tol, max_iter):
+    """``tol`` must be a positive finite number and ``max_iter`` None or an int >= 1."""
+    if (isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not np.isfinite(tol)
+            or tol <= 0):
+        # no backend certifies a zero gap in floating point (OSQP refuses
+        # eps_abs = eps_rel = 0; the dual ascent would never stop)
+        raise ValueError(f"tol must be a positive finite number, got {tol!r}")
+    if max_iter is not None and (isinstance(max_iter, bool)
+                                 or not isinstance(max_iter, numbers.Integral)
+                                 or max_iter < 1):
+        raise ValueError(f"max_iter must be None (the backend's default) or an integer >= 1, "
+                         f"got {max_iter!r}")
+    return float(tol), None if max_iter is None else int(max_iter)
 
 
 def _project_dual(alpha, slack, n_slacks, C):
@@ -191,11 +259,12 @@ def solve_qp(G, b, slack, C, *, n_slacks=None, lower_bounds=None, solver="osqp",
         (n_constraints,), e.g. the previous solution with zeros appended for
         new constraints.
     tol : float, default=1e-8
-        Accuracy: OSQP's ``eps_abs`` and ``eps_rel``, the interior-point
+        Accuracy (> 0): OSQP's ``eps_abs`` and ``eps_rel``, the interior-point
         solver's gap tolerances, and for ``"dcd"`` the duality gap relative to
-        ``max(1, |primal|)``.
+        ``max(1, |primal|)``. Zero is refused: no backend certifies an exact
+        optimum in floating point.
     max_iter : int, default=None
-        Backend iteration limit (backend default when None).
+        Backend iteration limit (>= 1; the backend's default when None).
     solver_options : dict, default=None
         Extra backend settings; for ``"cvxpy"`` the key ``"solver"`` names the
         CVXPY solver (default ``"CLARABEL"``).
@@ -207,11 +276,14 @@ def solve_qp(G, b, slack, C, *, n_slacks=None, lower_bounds=None, solver="osqp",
     Raises
     ------
     ValueError
-        Malformed or non-finite inputs, unknown solver.
+        Malformed or non-finite inputs, ``C * max ||G_j||^2`` above
+        :data:`MAX_SCALE`, ``tol <= 0``, ``max_iter < 1``, unknown solver.
     QPError
-        Neither the backend nor the ``"dcd"`` fallback reached ``tol``.
+        Neither the backend nor the ``"dcd"`` fallback reached ``tol``
+        (``QPError.status`` holds the backend's status or exception).
     """
     G, b, slack, C, n_slacks, lb = _check_problem(G, b, slack, C, n_slacks, lower_bounds)
+    tol, max_iter = _check_accuracy(tol, max_iter)
     if solver not in QP_SOLVERS:
         raise ValueError(f"solver must be one of {QP_SOLVERS}, got {solver!r}")
     m, d = G.shape
@@ -224,10 +296,17 @@ def solve_qp(G, b, slack, C, *, n_slacks=None, lower_bounds=None, solver="osqp",
                              f"({m},)), got {w0.shape} and {alpha0.shape}")
     options = dict(solver_options or {})
     backend = {"osqp": _solve_osqp, "cvxpy": _solve_cvxpy, "dcd": _solve_dcd}[solver]
-    w, alpha, ok, status, n_iter = backend(G, b, slack, n_slacks, C, lb, w0, alpha0, tol,
-                                           max_iter, options)
+    cause = None
+    try:
+        w, alpha, ok, status, n_iter = backend(G, b, slack, n_slacks, C, lb, w0, alpha0, tol,
+                                               max_iter, options)
+    except _BackendFailure as exc:
+        w, alpha, ok, status, n_iter, cause = w0, alpha0, False, exc.status, 0, exc.__cause__
+    if ok and not (np.isfinite(w).all() and np.isfinite(alpha).all()):
+        ok, status = False, f"non-finite solution (reported {status!r})"
     if not ok and solver == "dcd":
-        raise QPError(f"the 'dcd' backend stopped with {status!r} before reaching tol={tol}")
+        raise QPError(f"the 'dcd' backend stopped with {status!r} before reaching tol={tol}",
+                      solver=solver, status=status)
     if not ok:
         warnings.warn(f"QP backend {solver!r} returned status {status!r}; re-solving "
                       "with the 'dcd' backend", QPFallbackWarning, stacklevel=2)
@@ -237,13 +316,54 @@ def solve_qp(G, b, slack, C, *, n_slacks=None, lower_bounds=None, solver="osqp",
                                                         alpha0, tol, None, {})
         if not ok:
             raise QPError(f"QP backend {solver!r} returned status {status!r} and the 'dcd' "
-                          f"fallback stopped with {dcd_status!r}")
+                          f"fallback stopped with {dcd_status!r}", solver=solver,
+                          status=status) from cause
         status, solver, n_iter = f"optimal (dcd fallback from {status})", "dcd", dcd_iter
     w = np.maximum(w, lb)
     alpha = _project_dual(alpha, slack, n_slacks, C)
     primal, dual, xi = qp_primal_dual(G, b, slack, n_slacks, C, lb, w, alpha)
     return QPResult(w=w, xi=xi, alpha=alpha, primal=primal, dual=dual, status=status,
                     solver=solver, n_iter=int(n_iter))
+
+
+# one thread at a time may swap sys.stdout (the swap is process-wide); a
+# thread that finds it taken runs without capturing
+_CAPTURE_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _captured_messages(enabled=True):
+    """Collect what OSQP's C code prints while the block runs.
+
+    OSQP prints its setup errors (``ERROR in LDL_factor: ...``) through
+    Python's ``sys.stdout`` even with ``verbose=False``; the text becomes part
+    of the status instead. Yields a list that holds the captured text (one
+    string) once the block has finished; it stays empty when ``enabled`` is
+    False (``verbose=True`` asked for the output) or another thread is
+    capturing.
+    """
+    captured = []
+    if not enabled or not _CAPTURE_LOCK.acquire(blocking=False):
+        yield captured
+        return
+    buffer = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buffer):
+            yield captured
+    finally:
+        captured.append(buffer.getvalue().strip())
+        _CAPTURE_LOCK.release()
+
+
+def _osqp_failure(osqp, exc, printed):
+    """Status text of an ``OSQPException`` (its error code and name, and what OSQP printed)."""
+    code = exc.args[0] if exc.args else None
+    try:
+        name = osqp.SolverError(code).name
+    except (ValueError, TypeError, AttributeError):
+        name = "unknown error"
+    text = " ".join(" ".join(printed).split())
+    return f"OSQPException {code} ({name}{': ' + text if text else ''})"
 
 
 def _solve_osqp(G, b, slack, n_slacks, C, lb, w0, alpha0, tol, max_iter, options):
@@ -264,8 +384,6 @@ def _solve_osqp(G, b, slack, n_slacks, C, lb, w0, alpha0, tol, max_iter, options
     settings = dict(eps_abs=tol, eps_rel=tol, polishing=True, verbose=False, rho=1.0,
                     max_iter=max_iter or 200_000)
     settings.update(options)
-    problem = osqp.OSQP()
-    problem.setup(P, q, A, lower, upper, **settings)
     xi0 = np.zeros(n_slacks)
     if m:
         np.maximum.at(xi0, slack, b - G @ w0)
@@ -276,8 +394,18 @@ def _solve_osqp(G, b, slack, n_slacks, C, lb, w0, alpha0, tol, max_iter, options
     slack_dual = C - np.bincount(slack, weights=alpha0, minlength=n_slacks)
     v = G.T @ alpha0
     bound_dual = np.maximum(lb[bounded] - v[bounded], 0.0)
-    problem.warm_start(x=np.r_[w0, xi0], y=-np.r_[alpha0, slack_dual, bound_dual])
-    res = problem.solve(raise_error=False)
+    printed = []
+    try:
+        with _captured_messages(enabled=not settings["verbose"]) as printed:
+            problem = osqp.OSQP()
+            problem.setup(P, q, A, lower, upper, **settings)
+            problem.warm_start(x=np.r_[w0, xi0], y=-np.r_[alpha0, slack_dual, bound_dual])
+            res = problem.solve(raise_error=False)
+    except osqp.OSQPException as exc:
+        raise _BackendFailure(_osqp_failure(osqp, exc, printed)) from exc
+    except (ValueError, TypeError) as exc:
+        # OSQP's Python wrapper refuses unknown or ill-typed settings this way
+        raise _BackendFailure(f"OSQP setup refused: {type(exc).__name__}: {exc}") from exc
     ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
     return (res.x[:d], -res.y[:m], ok, str(res.info.status), res.info.iter)
 
@@ -310,6 +438,9 @@ def _solve_cvxpy(G, b, slack, n_slacks, C, lb, w0, alpha0, tol, max_iter, option
         problem.solve(solver=name, warm_start=True, **tolerances)
     except cp.error.SolverError as exc:
         return np.asarray(w0), np.asarray(alpha0), False, f"solver error: {exc}", 0
+    except (ValueError, TypeError, ArithmeticError) as exc:
+        # raised by the solver CVXPY hands the problem to (bad settings, overflow)
+        raise _BackendFailure(f"{name} raised {type(exc).__name__}: {exc}") from exc
     ok = problem.status == cp.OPTIMAL
     if w.value is None:
         return np.asarray(w0), np.asarray(alpha0), False, problem.status, 0
@@ -415,7 +546,8 @@ def _extrapolate(G, b, slack, n_slacks, C, lb, alpha, step, v, w):
     room = C - np.bincount(slack, weights=alpha, minlength=n_slacks)
     growing = growth > 0
     if growing.any():
-        t = min(t, np.min(np.maximum(room[growing], 0.0) / growth[growing]))
+        with np.errstate(over="ignore"):     # tiny growth: no limit (inf)
+            t = min(t, np.min(np.maximum(room[growing], 0.0) / growth[growing]))
     if t <= 0:
         return alpha, v, w
     alpha = np.maximum(alpha + t * step, 0.0)

@@ -38,7 +38,10 @@ implemented batch-first: the single-sample methods wrap the batched ones.
 
 Models are scikit-learn style parameter holders (``get_params``/``clone``
 work); :meth:`StructuredModel.initialize` returns a copy bound to the data's
-dimensions and never mutates the model.
+dimensions and never mutates the model. A model's scikit-learn tags
+(``__sklearn_tags__``) say which inputs it takes; the learners report them as
+their own, and set ``n_features_in_`` from
+:attr:`StructuredModel.n_input_features` where ``X`` is a feature matrix.
 """
 
 import numpy as np
@@ -90,6 +93,23 @@ class StructuredModel(BaseEstimator):
     def lower_bounds(self):
         """Elementwise lower bounds on ``w``, or None when unconstrained."""
         return None
+
+    @property
+    def n_input_features(self):
+        """Columns of ``X`` where ``X`` is a feature matrix (n_samples, n_features).
+
+        None (the default) where ``X`` is a model-specific container; learners
+        set scikit-learn's ``n_features_in_`` from it.
+        """
+        return None
+
+    def __sklearn_tags__(self):
+        # what X and Y may be, for the learners' tags: by default model-specific
+        # containers (not scikit-learn's 2-D arrays), and Y is always required
+        tags = super().__sklearn_tags__()
+        tags.input_tags.two_d_array = False
+        tags.target_tags.required = True
+        return tags
 
     def initialize(self, X, Y):
         """Return a copy of the model bound to the dimensions of ``X``."""

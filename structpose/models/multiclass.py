@@ -3,6 +3,7 @@
 
 import numpy as np
 from sklearn.base import clone
+from sklearn.utils.validation import check_array
 
 from ..utils.validation import check_positive
 from .base import StructuredModel
@@ -28,8 +29,12 @@ class MultiClass(StructuredModel):
 
     Notes
     -----
-    Datasets: ``X`` ndarray of shape (n_samples, n_features), ``Y`` int
-    ndarray of shape (n_samples,).
+    Datasets: ``X`` array-like of shape (n_samples, n_features), validated by
+    scikit-learn's ``check_array`` (so its messages are scikit-learn's: NaN,
+    complex, 1-D and empty inputs; sparse matrices are refused with a
+    TypeError); ``Y`` of shape (n_samples,) with labels in ``[0, n_classes)``,
+    not all of which need to occur. Integer-valued float, bool or object
+    labels are converted to int, as scikit-learn's classifiers do.
     """
 
     def __init__(self, n_classes, n_features=None):
@@ -47,23 +52,46 @@ class MultiClass(StructuredModel):
         if self.n_classes < 2:
             raise ValueError(f"n_classes must be >= 2, got {self.n_classes!r}")
 
+    @property
+    def n_input_features(self):
+        """Columns of ``X`` (``n_features``; None until bound)."""
+        return self.n_features
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.two_d_array = True
+        tags.input_tags.sparse = False
+        tags.target_tags.single_output = True
+        tags.target_tags.multi_output = False
+        return tags
+
     def initialize(self, X, Y):
         """Copy of the model with ``n_features`` taken from ``X`` (validated)."""
         self._check_params()
-        X = np.asarray(X)
         model = clone(self)
-        if X.ndim == 2 and self.n_features is None:
+        X = model.check_X(X)
+        if model.n_features is None:
             model.n_features = X.shape[1]
         model.check_X_Y(X, Y)
         return model
 
     def check_X(self, X):
-        X = np.asarray(X, dtype=float)
-        if X.ndim != 2 or (self.n_features is not None and X.shape[1] != self.n_features):
-            n = self.n_features if self.n_features is not None else "n_features"
-            raise ValueError(f"X must have shape (n_samples, {n}), got {X.shape}")
-        if not np.isfinite(X).all():
-            raise ValueError("X contains NaN or infinite values")
+        """``X`` as a finite float ndarray of shape (n_samples, n_features).
+
+        Raises
+        ------
+        TypeError
+            Sparse input (convert it with ``.toarray()``) or non-numeric entries.
+        ValueError
+            Not 2-D, no samples or no features, NaN/inf, complex, or a number of
+            columns other than ``n_features``.
+        """
+        X = check_array(X, accept_sparse=False, dtype=np.float64, ensure_2d=True,
+                        ensure_all_finite=True, input_name="X")
+        if self.n_features is not None and X.shape[1] != self.n_features:
+            # scikit-learn's wording, which its estimator checks look for
+            raise ValueError(f"X has {X.shape[1]} features, but {type(self).__name__} is "
+                             f"expecting {self.n_features} features as input")
         return X
 
     def check_X_Y(self, X, Y):
@@ -72,15 +100,33 @@ class MultiClass(StructuredModel):
         return X, Y
 
     def _check_Y(self, Y, n, name):
+        if Y is None:
+            raise ValueError(f"{name} is missing: {type(self).__name__} requires y to be "
+                             "passed, but the target y is None")
         Y = np.asarray(Y)
         if Y.shape != (n,):
             raise ValueError(f"{name} must have shape (n_samples,) = ({n},), got {Y.shape}")
-        if n and not np.issubdtype(Y.dtype, np.integer):
-            raise ValueError(f"{name} must hold integer class labels, got dtype {Y.dtype}")
+        if n and Y.dtype.kind not in "iu":
+            Y = self._integer_labels(Y, name)
         if n and (Y.min() < 0 or Y.max() >= self.n_classes):
             raise ValueError(f"{name} must lie in [0, {self.n_classes}), got range "
                              f"[{Y.min()}, {Y.max()}]")
         return Y.astype(np.intp)
+
+    @staticmethod
+    def _integer_labels(Y, name):
+        """Bool, integer-valued float or object labels as ints; anything else raises."""
+        problem = f"dtype {Y.dtype}"
+        if Y.dtype.kind in "bfO":
+            try:
+                values = Y.astype(np.float64)
+            except (TypeError, ValueError):
+                values = None
+            if values is not None:
+                if np.isfinite(values).all() and (values == np.round(values)).all():
+                    return values.astype(np.intp)
+                problem = "non-integer or non-finite values"
+        raise ValueError(f"{name} must hold integer class labels, got {problem}")
 
     def _scores(self, X, w):
         w = self._check_w(w)
