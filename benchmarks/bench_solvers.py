@@ -60,8 +60,8 @@ from sklearn.preprocessing import StandardScaler  # noqa: E402
 from sklearn.svm import LinearSVC  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
-from structpose.learners import (FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,  # noqa: E402
-                                 SubgradientSSVM)
+from structpose.learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM,  # noqa: E402
+                                 OneSlackSSVM, SubgradientSSVM)
 from structpose.models import MultiClass, PictorialStructure, make_pictorial_problem  # noqa: E402
 
 C = 0.1
@@ -110,6 +110,8 @@ def learners(model, quick):
         for qp in ("osqp", "cvxpy", "dcd"):
             out[f"{cls.__name__[:-4]}+{qp}"] = _time_limited(cls)(
                 model, C=C, tol=tol, qp_solver=qp)
+    out["DualCD"] = _time_limited(DualCoordinateSSVM)(model, C=C, tol=tol, max_iter=1000,
+                                                      random_state=0)
     out["BCFW"] = _time_limited(FrankWolfeSSVM)(model, C=C, tol=tol, max_iter=epochs,
                                                 random_state=0)
     # the paper's algorithm: permutation order, no cache, averaging
@@ -248,9 +250,10 @@ def class_weights(model, coef):
 
 def digits_learners(model):
     many = 100_000                                  # the time limit stops them
-    fw, one, n_slack, sgd = (_time_limited(cls) for cls in (
-        FrankWolfeSSVM, OneSlackSSVM, NSlackSSVM, SubgradientSSVM))
+    fw, one, n_slack, sgd, dcd = (_time_limited(cls) for cls in (
+        FrankWolfeSSVM, OneSlackSSVM, NSlackSSVM, SubgradientSSVM, DualCoordinateSSVM))
     return {
+        "DualCD": dcd(model, C=DIGITS_C, tol=1e-6, max_iter=many, random_state=0),
         "BCFW": fw(model, C=DIGITS_C, tol=1e-6, max_iter=many, random_state=0),
         "BCFW-classic": fw(model, C=DIGITS_C, tol=1e-6, max_iter=many, sampling="perm",
                            cache_size=0, averaging=True, random_state=0),
