@@ -19,8 +19,8 @@ import numpy as np
 
 from .utils.validation import check_positive
 
-__all__ = ["Proposals", "check_proposals", "read_depth", "image_median", "person_depth", "grid_offsets", "subgrid_offsets",
-           "CHUNK"]
+__all__ = ["Proposals", "check_proposals", "read_depth", "image_median", "person_depth",
+           "grid_offsets", "subgrid_offsets", "CHUNK"]
 
 CHUNK = 32
 """Images per chunk of batched work (network forward passes, NumPy post-processing)."""

@@ -13,7 +13,6 @@ Coordinates are ``(u, v, depth)``: column and row in input-image pixels, depth
 in metres (camera z).
 """
 
-import numbers
 import warnings
 
 import numpy as np

@@ -13,5 +13,6 @@ from .latent import LatentSSVM
 from .qp import QP_SOLVERS, QPError, QPFallbackWarning, QPResult, solve_qp
 from .subgradient import SubgradientSSVM
 
-__all__ = ["BaseSSVM", "SolverState", "DualCoordinateSSVM", "NSlackSSVM", "OneSlackSSVM", "FrankWolfeSSVM", "SubgradientSSVM",
+__all__ = ["BaseSSVM", "SolverState", "DualCoordinateSSVM", "NSlackSSVM", "OneSlackSSVM",
+           "FrankWolfeSSVM", "SubgradientSSVM",
            "LatentSSVM", "QP_SOLVERS", "QPError", "QPFallbackWarning", "QPResult", "solve_qp"]
