@@ -103,9 +103,6 @@ def load_data(spec, *, split="train", seed=0, depth_scale=None):
     stores 8-bit levels without a published scale, so it needs one. The
     loaders refuse data that does not then look metric.
     """
-    from .camera import ITOP_CAMERA, KINECT_V2_HALF
-    from .skeleton import ITOP, K2HGD
-
     kind, _, rest = spec.partition(":")
     if kind == "synthetic":
         from .datasets import make_depth_poses
@@ -120,7 +117,7 @@ def load_data(spec, *, split="train", seed=0, depth_scale=None):
             raise CLIError(f"--data {spec!r}: N must be an integer") from None
         difficulty = _difficulty(parts[1]) if len(parts) > 1 else "normal"
         X, y = make_depth_poses(n, difficulty=difficulty, random_state=seed)
-        return X, y, K2HGD, KINECT_V2_HALF
+        return (X, y) + _conventions(spec)
     if kind == "k2hpd" and rest:
         from .datasets import load_k2hpd
 
@@ -133,7 +130,7 @@ def load_data(spec, *, split="train", seed=0, depth_scale=None):
             X, y = load_k2hpd(rest, split=split, depth_scale=depth_scale)
         except ValueError as exc:
             raise _unit_error(exc) from None
-        return X, y, K2HGD, KINECT_V2_HALF
+        return (X, y) + _conventions(spec)
     if kind == "itop" and rest:
         from .datasets import load_itop
 
@@ -141,7 +138,7 @@ def load_data(spec, *, split="train", seed=0, depth_scale=None):
             X, y = load_itop(rest, depth_scale=1.0 if depth_scale is None else depth_scale)
         except ValueError as exc:
             raise _unit_error(exc) from None
-        return X, y, ITOP, ITOP_CAMERA
+        return (X, y) + _conventions(spec)
     raise CLIError(f"--data {spec!r}: expected {_DATA_HELP}")
 
 
@@ -235,13 +232,6 @@ def train_estimator(args, skeleton, camera):
             params[name] = getattr(args, option)
     params.update(_parse_assignments(args.set))
     model = StructPose(n_jobs=args.n_jobs, random_state=args.seed, verbose=1)
-    # set_params needs the stages to exist before their nested parameters are set
-    from .appearance import PartAppearance
-    from .estimators import PictorialStructureSVM
-    from .proposals import PartProposer
-
-    model.set_params(proposer=PartProposer(), appearance=PartAppearance(),
-                     structure=PictorialStructureSVM())
     for name, value in params.items():
         try:
             model.set_params(**{name: value})

@@ -167,8 +167,7 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     # the cache lets the joint-training row reuse the cascade's trained networks
     cache = tempfile.TemporaryDirectory(prefix="structpose-demo-")
     model = StructPose(memory=cache.name, random_state=random_state, n_jobs=n_jobs,
-                       verbose=verbose)
-    model = _with_params(model, dict(config.params))
+                       verbose=verbose).set_params(**dict(config.params))
     model.check_params()
 
     say(f"structpose demo: {config.n_train} training images (normal), "
@@ -262,19 +261,6 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     _write_figures(out_dir, X_test, y_test, predictions)
     say(f"\nreport written to {out_dir}/ (the fitted model: {out_dir / 'model.joblib'})")
     return results
-
-
-def _with_params(model, params):
-    """``model`` with nested stage parameters set (the stages made explicit first)."""
-    from .appearance import PartAppearance
-    from .estimators import PictorialStructureSVM
-    from .proposals import PartProposer
-
-    if params:
-        model.set_params(proposer=PartProposer(), appearance=PartAppearance(),
-                         structure=PictorialStructureSVM())
-        model.set_params(**params)
-    return model
 
 
 def _write_figures(out_dir, X_test, y_test, predictions):

@@ -605,26 +605,44 @@ class StructPose(BaseEstimator):
         self.random_state = random_state
         self.verbose = verbose
 
-    def _stages(self):
-        """Unfitted clones of the three stages, with this estimator's shared settings."""
+    @staticmethod
+    def _stage_classes():
+        """``(name, class)`` of the three stages (imported here: they import torch)."""
         from .appearance import PartAppearance
         from .proposals import PartProposer
 
+        return (("proposer", PartProposer), ("appearance", PartAppearance),
+                ("structure", PictorialStructureSVM))
+
+    def set_params(self, **params):
+        """Set parameters, nested ones (``structure__C``) included.
+
+        A nested name of a stage left at None sets it on that stage's
+        default instance, which then becomes the stage, so
+        ``StructPose().set_params(structure__C=0.1)`` and a grid search over
+        ``structure__C`` work without naming the stages first.
+        """
+        for name, default in self._stage_classes():
+            if (name not in params and getattr(self, name) is None
+                    and any(key.startswith(name + "__") for key in params)):
+                setattr(self, name, default())
+        return super().set_params(**params)
+
+    def _stages(self):
+        """Unfitted clones of the three stages, with this estimator's shared settings."""
         stages = []
-        for name, default in (("proposer", PartProposer), ("appearance", PartAppearance),
-                              ("structure", PictorialStructureSVM)):
+        for name, default in self._stage_classes():
             given = getattr(self, name)
             if given is not None and not isinstance(given, default):
                 raise TypeError(f"{name} must be a {default.__name__}, got "
                                 f"{type(given).__name__}")
             stage = default() if given is None else clone(given)
             params = stage.get_params(deep=False)
-            # (name, value, the stage's "not set" value)
+            # a shared setting fills a stage's setting left at its "not set" value
             shared = {k: v for k, v, unset in (("n_jobs", self.n_jobs, None),
                                                ("random_state", self.random_state, None),
                                                ("verbose", self.verbose, 0))
-                      if k in params and params[k] is unset and v is not unset
-                      and not (unset == 0 and not v)}
+                      if k in params and _unset(params[k], unset) and not _unset(v, unset)}
             stages.append(stage.set_params(**shared))
         return stages
 
@@ -747,10 +765,10 @@ class StructPose(BaseEstimator):
         last = None
         for r in progress(range(1, self.joint_rounds + 1), verbose=self.verbose,
                           desc="joint training"):
-            proposer, appearance, structure, terms = joint_round(
+            proposer, appearance, structure, features, terms = joint_round(
                 proposer, appearance, structure, X[subset], y[subset],
-                appearance.template_labels_[subset], weight=self.joint_weight,
-                random_state=rng, device=proposer.device)
+                appearance.template_labels_[subset], features=features,
+                weight=self.joint_weight, random_state=rng, device=proposer.device)
             total = terms["fcn_mse"] + terms["appearance_ce"] + self.joint_weight * terms["hinge"]
             history.append(record(proposer, appearance, structure,
                                   dict(terms, round=r, total=total)))
@@ -786,6 +804,11 @@ class StructPose(BaseEstimator):
         check_is_fitted(self, "structures_")
         return average_pdj_score(y, self.predict(X), thresholds=PAPER_THRESHOLDS,
                                  skeleton=self.structure_.skeleton)
+
+
+def _unset(value, unset):
+    """Whether a shared setting holds its "not set" value (None, or 0 for verbose)."""
+    return value is None if unset is None else (value is not None and value == unset)
 
 
 def _fit(estimator, *args):

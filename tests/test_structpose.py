@@ -80,6 +80,17 @@ def test_nested_params_and_clone(fitted):
         clone(fitted).set_params(structure__nope=1)
 
 
+def test_nested_names_reach_the_default_stages():
+    model = StructPose().set_params(structure__C=0.1, proposer__n_epochs=3)
+    assert isinstance(model.structure, PictorialStructureSVM) and model.structure.C == 0.1
+    assert model.proposer.n_epochs == 3 and model.appearance is None
+    # what GridSearchCV does with each candidate
+    candidate = clone(StructPose(random_state=0)).set_params(structure__C=0.03)
+    assert candidate.structure.C == 0.03 and StructPose().structure is None
+    with pytest.raises(ValueError, match="Invalid parameter"):
+        StructPose().set_params(structure__nope=1)
+
+
 def test_stages_are_fitted_clones_with_the_shared_settings(fitted):
     assert fitted.proposer_ is not fitted.proposer and not hasattr(fitted.proposer, "network_")
     # random_state reaches the stages that leave it None; a stage's own setting wins
