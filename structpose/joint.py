@@ -54,11 +54,15 @@ def structured_objective(structure, proposals, joints):
     -------
     objective, mean_hinge : float
     """
-    X, Y = structure.structured_targets(proposals, joints)
+    return _objective(structure, *structure.structured_targets(proposals, joints))
+
+
+def _objective(structure, X, Y):
+    """``structured_objective`` from the model's inputs and imputed labels."""
     learner = structure.learner_.base_learner_
-    objective = learner.objective(X, Y, structure.coef_)
     w = structure.coef_
-    return objective, (objective - 0.5 * w @ w) / (learner.C * len(joints))
+    objective = learner.objective(X, Y, w)
+    return objective, (objective - 0.5 * w @ w) / (learner.C * len(Y))
 
 
 def _hinge_options(structure, positions):
@@ -195,8 +199,9 @@ def _appearance_step(appearance, proposals, y, labels, structure, model_X, Y, *,
     return tuned, totals / len(y)
 
 
-def joint_round(proposer, appearance, structure, X, y, labels, *, weight=1.0, fcn_lr=1e-4,
-                appearance_lr=1e-3, batch_size=20, random_state=None, device="auto"):
+def joint_round(proposer, appearance, structure, X, y, labels, *, features=None, weight=1.0,
+                fcn_lr=1e-4, appearance_lr=1e-3, batch_size=20, random_state=None,
+                device="auto"):
     """One round of Algorithm 1 on the structured stage's training images.
 
     Parameters
@@ -210,6 +215,9 @@ def joint_round(proposer, appearance, structure, X, y, labels, *, weight=1.0, fc
     labels : int ndarray of shape (n_samples, n_parts)
         The K-means cluster of each ground-truth patch (the appearance
         stage's ``template_labels_`` of these images).
+    features : Proposals, default=None
+        ``appearance.transform(proposer.transform(X))``, when the caller has
+        it (the previous round returns it); computed when None.
     weight : float, default=1.0
         ``lambda``: weight of the mean structured hinge against each
         network's own loss.
@@ -224,6 +232,9 @@ def joint_round(proposer, appearance, structure, X, y, labels, *, weight=1.0, fc
     -------
     proposer, appearance, structure
         Tuned copies and the refitted structured stage.
+    features : Proposals
+        The tuned networks' proposals with features on ``X``, which the
+        structured stage was refitted on.
     record : dict
         ``"fcn_mse"``, ``"fcn_hinge"``, ``"appearance_ce"``,
         ``"appearance_hinge"`` (means over the round's batches, before each
@@ -237,12 +248,13 @@ def joint_round(proposer, appearance, structure, X, y, labels, *, weight=1.0, fc
     rng = check_random_state(random_state)
     device = resolve_device(device)
     with seeded(rng, device) as generator:
-        proposals = original = proposer.transform(X)
-        features = appearance.transform(proposals)
-        _, before = structured_objective(structure, features, y)
+        if features is None:
+            features = appearance.transform(proposer.transform(X))
+        original = features
         model_X, Y = structure.structured_targets(features, y)
+        _, before = _objective(structure, model_X, Y)
         proposer, (mse, fcn_hinge) = _fcn_step(
-            proposer, X, y, proposals, structure, model_X, Y, weight=weight, lr=fcn_lr,
+            proposer, X, y, features, structure, model_X, Y, weight=weight, lr=fcn_lr,
             batch_size=batch_size, generator=generator, device=device)
         # the appearance step sees the tuned FCN's heat (the cascade's windows)
         proposals = proposer.transform(X)
@@ -261,7 +273,7 @@ def joint_round(proposer, appearance, structure, X, y, labels, *, weight=1.0, fc
     # a shallow copy keeps the fitted weights for the warm start; fit replaces them
     refit = copy.copy(structure).set_params(warm_start=True).fit(features, y)
     objective, hinge = structured_objective(refit, features, y)
-    return proposer, appearance, refit, {
+    return proposer, appearance, refit, features, {
         "fcn_mse": float(mse), "fcn_hinge": float(fcn_hinge), "appearance_ce": float(ce),
         "appearance_hinge": float(app_hinge), "structured_objective": float(objective),
         "hinge": float(hinge), "networks_hinge": (float(before), float(after))}

@@ -9,16 +9,7 @@ from structpose.inference import (brute_force_log_partition, brute_force_max_sum
                                   tree_log_partition, tree_marginals, tree_max_sum)
 from structpose.inference.dense import dense_candidates
 from structpose.inference.tree import TreeProblem
-from structpose.skeleton import Skeleton
-
-
-def random_skeleton(rng, K):
-    """A random tree with a random root."""
-    labels = rng.permutation(K)
-    parents = np.full(K, -1)
-    for k in range(1, K):
-        parents[labels[k]] = labels[rng.integers(0, k)]
-    return Skeleton([f"j{k}" for k in range(K)], parents)
+from test_inference import random_skeleton
 
 
 def random_problem(rng, K, n, B=3, p_missing=0.0):

@@ -117,8 +117,9 @@ class LatentSSVM(BaseEstimator):
         start = None
         if init is not None:
             # the first imputation and the first solve start from the given weights
-            init = learner.model.initialize(X, Y)._check_w(init)
-            Y = learner.model.initialize(X, Y).batch_latent(X, Z, init)
+            bound = learner.model.initialize(X, Y)
+            init = bound._check_w(init)
+            Y = bound.batch_latent(X, Z, init)
             start = SolverState(coef=init, dual=None, fingerprint="", psi_true=None,
                                 reference=None)
         history = [_round_record(learner.fit(X, Y, init=start))]
