@@ -5,7 +5,8 @@ from sklearn.model_selection import GridSearchCV
 
 from structpose.camera import DepthCamera
 from structpose.metrics import (average_pdj_score, make_pdj_scorer, map_at_distance,
-                                mean_joint_error, pdj_curve, pdj_score, pdj_scorer)
+                                mean_joint_error, normalised_errors, pdj_curve, pdj_score,
+                                pdj_scorer)
 from structpose.skeleton import K2HGD
 
 
@@ -148,3 +149,14 @@ def test_scorers_work_in_grid_search():
     np.testing.assert_allclose(scores, [0.0, 1.0, 0.0])
     average = make_pdj_scorer("average")(search.best_estimator_.set_params(shift=12.0), X, y)
     assert average == pytest.approx(0.5)  # 12 px detected at 0.15 and 0.20 only
+
+
+def test_normalised_errors_are_pixel_errors_over_the_torso_diameter_and_give_pdj():
+    rng = np.random.default_rng(3)
+    y_true = rng.uniform(0, 200, size=(6, K2HGD.n_joints, 3))
+    y_pred = y_true + rng.normal(scale=5.0, size=y_true.shape)
+    errors = normalised_errors(y_true, y_pred)
+    expected = (np.linalg.norm(y_pred[..., :2] - y_true[..., :2], axis=-1)
+                / K2HGD.torso_diameter(y_true[..., :2])[:, None])
+    np.testing.assert_allclose(errors, expected, rtol=1e-12)
+    assert pdj_score(y_true, y_pred, threshold=0.1) == pytest.approx(np.mean(errors <= 0.1))
