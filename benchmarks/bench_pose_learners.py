@@ -9,12 +9,15 @@ and the seconds, and the PDJ on a *validation* set (200 hard images, seed
 
     python benchmarks/bench_pose_learners.py                       # learners at the default C
     python benchmarks/bench_pose_learners.py --sweep "C=0.003" "C=0.03" "max_cccp_iter=2"
+    python benchmarks/bench_pose_learners.py --windows 17 23 29            # proposal window sizes
+    python benchmarks/bench_pose_learners.py --joint 3.0 2                 # joint training rounds
 
 Results and the commands that produced them: ``benchmarks/RESULTS.md``.
 """
 
 import argparse
 import ast
+import copy
 import time
 import warnings
 
@@ -25,7 +28,8 @@ from sklearn.exceptions import ConvergenceWarning
 from structpose.appearance import PartAppearance
 from structpose.demo import cached_depth_poses
 from structpose.estimators import PictorialStructureSVM, StructPose
-from structpose.metrics import PAPER_THRESHOLDS, pdj_curve
+from structpose.joint import joint_round
+from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
 from structpose.proposals import PartProposer
 
 LEARNERS = {
@@ -49,6 +53,10 @@ def main():
     parser.add_argument("--sweep", nargs="*", default=None,
                         help="structure parameters to try instead of the learners, "
                              "e.g. 'C=0.03' 'min_heat_weight=0.1,C=0.003'")
+    parser.add_argument("--windows", nargs="*", type=int, default=None,
+                        help="proposal window sizes to try (the structured stage refitted on each)")
+    parser.add_argument("--joint", nargs=2, type=float, default=None, metavar=("LAMBDA", "ROUNDS"),
+                        help="run ROUNDS rounds of joint training at weight LAMBDA instead")
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     args = parser.parse_args()
     n_train, n_val = (60, 20) if args.quick else (1000, 200)
@@ -69,6 +77,10 @@ def main():
     _, fcn = pdj_curve(y_val, model.proposer_.predict(X_val), PAPER_THRESHOLDS)
     print(f"validation FCN arg-max PDJ {np.round(100 * fcn, 1)} average {100 * fcn.mean():.2f}")
 
+    if args.windows:
+        return windows(model, X[subset], y[subset], X_val, y_val, args.windows)
+    if args.joint:
+        return joint(model, X[subset], y[subset], X_val, y_val, features, *args.joint)
     configs = (LEARNERS if args.sweep is None
                else {spec: _parse(spec) for spec in args.sweep})
     print(f"{'configuration':>32}  {'fit s':>6}  {'gap % per CCCP round (passes)':<40}"
@@ -85,6 +97,43 @@ def main():
         _, pdj = pdj_curve(y_val, structure.predict(val_features), PAPER_THRESHOLDS)
         print(f"{name:>32}  {seconds:6.1f}  {rounds:<40}  "
               f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f})", flush=True)
+
+
+def _validation(proposer, appearance, structure, X_val, y_val):
+    pred = structure.predict(appearance.transform(proposer.transform(X_val)))
+    _, pdj = pdj_curve(y_val, pred, PAPER_THRESHOLDS)
+    gross = np.mean(normalised_errors(y_val, pred) > 0.2)
+    return f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f}), gross {100 * gross:.1f} %"
+
+
+def windows(model, X, y, X_val, y_val, sizes):
+    """The full model's validation PDJ with each proposal window size (networks unchanged)."""
+    for window in sizes:
+        proposer = copy.copy(model.proposer_).set_params(window=window)    # same network
+        start = time.perf_counter()
+        features = model.appearance_.transform(proposer.transform(X))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            structure = clone(model.structure_).fit(features, y)
+        print(f"window {window:>3}  {time.perf_counter() - start:6.1f} s  "
+              f"{_validation(proposer, model.appearance_, structure, X_val, y_val)}", flush=True)
+
+
+def joint(model, X, y, X_val, y_val, features, weight, rounds):
+    """Rounds of joint training from the fitted cascade, with validation PDJ after each."""
+    proposer, appearance, structure = model.proposer_, model.appearance_, model.structure_
+    print(f"round 0  {_validation(proposer, appearance, structure, X_val, y_val)}")
+    labels = appearance.template_labels_[model.structure_subset_]
+    for r in range(1, int(rounds) + 1):
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            proposer, appearance, structure, features, record = joint_round(
+                proposer, appearance, structure, X, y, labels, features=features,
+                weight=weight, random_state=r)
+        terms = ", ".join(f"{k} {v:.3f}" for k, v in record.items() if k != "networks_hinge")
+        print(f"round {r}  {time.perf_counter() - start:6.1f} s  {terms}; validation "
+              f"{_validation(proposer, appearance, structure, X_val, y_val)}", flush=True)
 
 
 if __name__ == "__main__":
