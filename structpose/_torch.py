@@ -9,7 +9,9 @@ Three jobs, each done once here:
   cuDNN flags) changed afterwards;
 * :func:`cpu_state` / :func:`to_device` keep fitted networks picklable on CPU,
   so an estimator trained on CUDA loads on a machine without a GPU;
-* :func:`fold_batch_norm` gives the inference copy of a fitted network.
+* :func:`fold_batch_norm` gives the inference copy of a fitted network;
+* :func:`read_batches` streams batches of a dataset through a
+  :class:`~torch.utils.data.DataLoader` with worker processes.
 
 torch is imported only in this module and in the two stage modules, so the
 structured core of structpose does not depend on it.
@@ -24,7 +26,8 @@ from sklearn.utils import check_random_state
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-__all__ = ["resolve_device", "seeded", "cpu_state", "to_device", "fold_batch_norm"]
+__all__ = ["resolve_device", "seeded", "cpu_state", "to_device", "fold_batch_norm",
+           "read_batches"]
 
 
 def resolve_device(device):
@@ -161,3 +164,44 @@ def fold_batch_norm(module):
                     block[i] = fuse_conv_bn_eval(block[i], block[i + 1])
                     block[i + 1] = nn.Identity()
     return module
+
+
+class _BatchReader(torch.utils.data.Dataset):
+    """A DepthDataset read one batch of indices per item."""
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+
+    def __getitem__(self, batch):
+        return self.dataset.read(batch)
+
+
+def _as_is(batch):
+    return batch
+
+
+def read_batches(dataset, batches, *, num_workers=0):
+    """Yield ``dataset.read(batch)`` for each batch of indices, in order.
+
+    Parameters
+    ----------
+    dataset : DepthDataset
+    batches : list of int ndarray
+        The samples of each batch (the caller's shuffling, so that results
+        do not depend on ``num_workers``).
+    num_workers : int, default=0
+        Reader processes of a :class:`~torch.utils.data.DataLoader`, which
+        read ahead while the network trains; 0 reads in this process.
+
+    Yields
+    ------
+    X, y : ndarray
+        As :meth:`DepthDataset.read` returns them.
+    """
+    if num_workers == 0:
+        for batch in batches:
+            yield dataset.read(batch)
+        return
+    yield from torch.utils.data.DataLoader(
+        _BatchReader(dataset), sampler=batches, batch_size=None, num_workers=num_workers,
+        collate_fn=_as_is, prefetch_factor=2)

@@ -29,6 +29,7 @@ from torch import nn
 
 from ._torch import cpu_state, fold_batch_norm, resolve_device, seeded, to_device
 from .candidates import CHUNK, check_proposals, read_depth
+from .datasets.base import training_subset
 from .utils.progress import progress
 from .utils.validation import check_consistent_samples, check_joints, check_positive
 
@@ -285,6 +286,14 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         Share of the negatives drawn from the overlapping candidates (see above).
     width : int, default=16
         Channel width of the :class:`MatchNet` tower.
+    max_samples : int or None, default=2000
+        Images the stage learns from: ``fit`` keeps at most this many of the
+        proposals it is given (drawn by ``random_state``, see
+        :func:`~structpose.datasets.base.training_subset`), and
+        ``StructPose.fit`` transforms only those, so that the memory of the
+        stage does not grow with the training set (about 0.7 MB per image).
+        None: all. Each epoch draws ``n_pairs`` pairs, so more images add
+        variety, not cost.
     device : str or torch.device, default="auto"
     random_state : int, RandomState instance or None, default=None
         Seeds K-means, pair sampling and the network; fits on CPU are
@@ -295,8 +304,11 @@ class PartAppearance(TransformerMixin, BaseEstimator):
     ----------
     templates_ : ndarray of shape (n_parts, n_templates, patch_size, patch_size)
         Normalised template patches.
-    template_labels_ : ndarray of shape (n_samples, n_parts), int
-        Cluster of each training ground-truth patch.
+    template_labels_ : ndarray of shape (n_training_samples_, n_parts), int
+        Cluster of each training ground-truth patch, for the images learned
+        from (in their order among the proposals given).
+    n_training_samples_ : int
+        Images learned from (``min(n_samples, max_samples)``).
     network_ : MatchNet
     history_ : dict of str to list of float
         ``"train_loss"`` and ``"train_accuracy"`` per epoch.
@@ -308,7 +320,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
 
     def __init__(self, n_templates=10, patch_size=32, *, n_epochs=8, lr=0.1, momentum=0.9,
                  weight_decay=5e-4, batch_size=128, n_pairs=16000, iou_threshold=0.5,
-                 hard_negative_fraction=0.5, width=16,
+                 hard_negative_fraction=0.5, width=16, max_samples=2000,
                  device="auto", random_state=None, verbose=0):
         self.n_templates = n_templates
         self.patch_size = patch_size
@@ -321,6 +333,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         self.iou_threshold = iou_threshold
         self.hard_negative_fraction = hard_negative_fraction
         self.width = width
+        self.max_samples = max_samples
         self.device = device
         self.random_state = random_state
         self.verbose = verbose
@@ -329,6 +342,11 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         for name in ("n_templates", "patch_size", "n_epochs", "batch_size", "n_pairs", "width"):
             check_positive(getattr(self, name), name, integer=True)
         check_positive(self.lr, "lr")
+        if self.max_samples is not None:
+            check_positive(self.max_samples, "max_samples", integer=True)
+            if self.max_samples < self.n_templates:
+                raise ValueError(f"max_samples={self.max_samples} must be at least "
+                                 f"n_templates={self.n_templates}")
         for name in ("momentum", "weight_decay"):
             check_positive(getattr(self, name), name, allow_zero=True)
         if not 0 <= self.iou_threshold < 1:
@@ -386,11 +404,13 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         self._check_spacing(proposals)
         y = check_joints(y, proposals.n_parts, "y", n_dims=(2, 3))
         check_consistent_samples(proposals=proposals, y=y)
-        n, k, n_candidates = proposals.shape
-        if n < self.n_templates:
+        if len(proposals) < self.n_templates:
             raise ValueError(f"n_templates={self.n_templates} needs at least as many training "
-                             f"samples, got {n}")
+                             f"samples, got {len(proposals)}")
         rng = check_random_state(self.random_state)
+        subset = training_subset(len(proposals), self.max_samples, rng)
+        proposals, y = proposals[subset], y[subset]
+        n, k, n_candidates = proposals.shape
         depth = proposals.depth
         gt = np.rint(y[..., :2])
 
@@ -451,6 +471,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         self.template_labels_ = labels
         self.history_ = history
         self.n_positive_ = int(positive.size)
+        self.n_training_samples_ = n
         self.feature_names_ = (["heat"] + [f"match_{t}" for t in range(self.n_templates)]
                                + ["match_sum"])
         return self
@@ -464,7 +485,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
 
         Returns
         -------
-        probabilities : ndarray of shape (n_samples, n_parts, n_candidates, n_templates)
+        probabilities : ndarray of shape (n_samples, n_parts, n_candidates, n_templates), float32
         """
         check_is_fitted(self, "network_")
         proposals = check_proposals(proposals)
@@ -477,7 +498,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         region = self.patch_size + (window - 1) * proposals.spacing
         device = resolve_device(self.device)
         network = to_device(self.network_, device)
-        out = np.empty((n, k, n_candidates, n_templates))
+        out = np.empty((n, k, n_candidates, n_templates), np.float32)
         with torch.inference_mode():
             tower = network.inference_tower()
 
@@ -511,12 +532,13 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         Returns
         -------
         proposals : Proposals
-            The same candidates with ``features`` of shape
+            The same candidates with float32 ``features`` of shape
             ``(n_samples, n_parts, n_candidates, n_templates + 2)`` laid out as
             ``[heat, match_0 .. match_{T-1}, match_sum]``.
         """
         match = self.match_probabilities(proposals)
-        features = np.concatenate([proposals.heat[..., None], match,
+        # float32: the network's precision; float64 would double the largest array
+        features = np.concatenate([proposals.heat[..., None].astype(np.float32), match,
                                    match.sum(-1, keepdims=True)], axis=-1)
         return proposals.with_features(features, self.feature_names_)
 

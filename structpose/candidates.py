@@ -49,7 +49,8 @@ class Proposals:
         The depth is read robustly from the depth image (:func:`read_depth`)
         and is always > 0.
     heat : array-like of shape (n_samples, n_parts, n_candidates)
-        Heat-map score of each candidate (bilinear sample of the heat map).
+        Heat-map score of each candidate (bilinear sample of the heat map);
+        float32 stays float32, other types become float64.
     peaks : array-like of shape (n_samples, n_parts, 3)
         Sub-pixel heat-map maximum of each part, ``(u, v, depth)`` (the FCN's
         own pose estimate; the grid is centred on it, rounded and clipped).
@@ -70,7 +71,9 @@ class Proposals:
         Input-pixel position of heat-map pixel 0: heat-map pixel ``(i, j)`` sits
         at ``u = heatmap_offset + heatmap_stride * j``, likewise ``v`` with ``i``.
     features : array-like of shape (n_samples, n_parts, n_candidates, n_features), default=None
-        Unary features per candidate (see :meth:`with_features`).
+        Unary features per candidate (see :meth:`with_features`); float32
+        stays float32 (half the memory of the largest per-candidate array),
+        other types become float64.
     feature_names : sequence of str of length n_features, default=None
         Required when ``features`` is given.
 
@@ -106,7 +109,7 @@ class Proposals:
         if n_candidates != window ** 2:
             raise ValueError(f"positions has {n_candidates} candidates per part but "
                              f"window={window} implies {window ** 2}")
-        heat = np.asarray(heat, dtype=np.float64)
+        heat = _floating(heat)
         if heat.shape != positions.shape[:3]:
             raise ValueError(f"heat must have shape {positions.shape[:3]}, got {heat.shape}")
         peaks = np.asarray(peaks, dtype=np.float64)
@@ -210,7 +213,7 @@ class Proposals:
 
     # -- features -------------------------------------------------------------
     def _check_features(self, features, feature_names):
-        features = np.asarray(features, dtype=np.float64)
+        features = _floating(features)
         if features.ndim != 4 or features.shape[:3] != self.shape:
             raise ValueError(f"features must have shape {self.shape + ('n_features',)}, "
                              f"got {features.shape}")
@@ -236,6 +239,12 @@ class Proposals:
         out = self[:]
         out.features, out.feature_names = features, feature_names
         return out
+
+
+def _floating(values):
+    """float32 kept as float32 (what the networks compute), anything else as float64."""
+    values = np.asarray(values)
+    return values if values.dtype == np.float32 else values.astype(np.float64)
 
 
 def check_proposals(proposals, name="proposals", *, require_features=False):

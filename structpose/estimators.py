@@ -23,6 +23,8 @@ from sklearn.utils.validation import check_is_fitted
 
 from .camera import KINECT_V2_HALF, MODEL_UNIT, DepthCamera
 from .candidates import check_proposals, read_depth, subgrid_offsets
+from .datasets.base import (PREDICT_CHUNK, DepthDataset, as_dataset, image_chunks,
+                            training_subset)
 from .inference import dense_max_sum
 from .learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
                        SubgradientSSVM)
@@ -46,22 +48,6 @@ _NAMED_TOL = 0.01
 
 _LOSSES = ("distance", "hamming", "binarised_mse")
 _INFERENCE = ("auto", "matrix", "grid")
-
-
-def training_subset(n_samples, max_samples, random_state):
-    """Sorted indices of the images the structured stage learns from.
-
-    All ``n_samples`` when ``max_samples`` is None or not smaller; otherwise
-    ``max_samples`` of them drawn without replacement by ``random_state``.
-
-    Returns
-    -------
-    indices : int ndarray of shape (min(n_samples, max_samples),)
-    """
-    if max_samples is None or n_samples <= max_samples:
-        return np.arange(n_samples)
-    rng = check_random_state(random_state)
-    return np.sort(rng.choice(n_samples, size=max_samples, replace=False))
 
 
 class PictorialStructureSVM(BaseEstimator):
@@ -680,18 +666,15 @@ class StructPose(BaseEstimator):
         return proposer, appearance, structure
 
     def _check_fit_inputs(self, X, y):
-        """Validated ``(X, y, stages)``; raises before any training on a bad parameter."""
+        """Validated ``(dataset, stages)``; raises before any training on a bad parameter."""
         proposer, appearance, structure = self.check_params()
-        X = check_depth_images(X, "X")
-        y = check_joints(y, proposer.skeleton.n_joints, "y")
-        check_consistent_samples(X=X, y=y)
-        check_joints_against_images(y, X, "y")
-        structure.check_image_shape(X.shape[1:])
-        proposer._check_window(X.shape[1:])
-        if len(X) < appearance.n_templates:
+        data = as_dataset(X, y, n_joints=proposer.skeleton.n_joints)
+        structure.check_image_shape(data.image_shape)
+        proposer._check_window(data.image_shape)
+        if len(data) < appearance.n_templates:
             raise ValueError(f"appearance__n_templates={appearance.n_templates} needs at least "
-                             f"as many training images, got {len(X)}")
-        return X, y, (proposer, appearance, structure)
+                             f"as many training images, got {len(data)}")
+        return data, (proposer, appearance, structure)
 
     def _check_X(self, X):
         X = check_depth_images(X, "X")
@@ -700,28 +683,40 @@ class StructPose(BaseEstimator):
                              f"{self.image_shape_}; resize them (and their camera) first")
         return X
 
-    def fit(self, X, y):
+    def fit(self, X, y=None):
         """Train all stages.
+
+        Memory does not grow with the training set beyond its labels: the
+        FCN streams batches (a dataset is read batch by batch; arrays are
+        referenced), the appearance stage learns from
+        ``appearance.max_samples`` images and the structured stage from
+        ``structure.max_samples`` of those, the only images whose candidates
+        are computed.
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, height, width)
-            Depth images, metres (0 = no reading).
-        y : array-like of shape (n_samples, n_parts, 3)
-            ``(u, v, depth)`` joints: pixels and metres.
+        X : array-like of shape (n_samples, height, width) or DepthDataset
+            Depth images, metres (0 = no reading), or a dataset that streams
+            them with their joints (:mod:`structpose.datasets.base`).
+        y : array-like of shape (n_samples, n_parts, 3), default=None
+            ``(u, v, depth)`` joints: pixels and metres. None with a dataset.
 
         Returns
         -------
         self
         """
-        X, y, (proposer, appearance, structure) = self._check_fit_inputs(X, y)
+        data, (proposer, appearance, structure) = self._check_fit_inputs(X, y)
         fit_stage = _stage_fitter(self.memory)
-        proposer = fit_stage(proposer, X, y)
-        proposals = proposer.transform(X)
-        appearance = fit_stage(appearance, proposals, y)
-        subset = training_subset(len(X), structure.max_samples, structure.random_state)
-        X_s, y_s = X[subset], y[subset]
+        proposer = fit_stage(proposer, data)
+        # the appearance stage's images, and the structured stage's among them
+        learned = training_subset(len(data), appearance.max_samples, appearance.random_state)
+        X_a, y_a = data.read(learned)
+        proposals = proposer.transform(X_a)
+        appearance = fit_stage(appearance, proposals, y_a)
+        subset = training_subset(len(learned), structure.max_samples, structure.random_state)
+        X_s, y_s = X_a[subset], y_a[subset]
         proposals = proposals[subset]
+        del X_a, y_a
         structures = []
         for _ in range(self.n_rounds):
             if structures:
@@ -731,34 +726,38 @@ class StructPose(BaseEstimator):
         history = []
         if self.joint_rounds:
             proposer, appearance, structures, history = self._joint_training(
-                proposer, appearance, structures[0], X, y, subset)
+                proposer, appearance, structures[0], data, X_s, y_s, subset, learned[subset])
         # assigned only now: a failed fit leaves a fitted estimator as it was
         self.proposer_, self.appearance_ = proposer, appearance
         self.structures_, self.structure_ = structures, structures[-1]
-        self.structure_subset_ = subset
+        self.structure_subset_ = learned[subset]
         self.history_ = history
-        self.image_shape_ = X.shape[1:]
+        self.image_shape_ = tuple(data.image_shape)
         return self
 
-    def _joint_training(self, proposer, appearance, structure, X, y, subset):
-        """Algorithm 1's rounds after the cascade; returns the stages and ``history_``."""
+    def _joint_training(self, proposer, appearance, structure, data, X_s, y_s, subset, used):
+        """Algorithm 1's rounds after the cascade; returns the stages and ``history_``.
+
+        ``X_s, y_s``: the structured stage's images; ``subset``: their rows
+        among the appearance stage's; ``used``: their indices in ``data``.
+        """
         from .joint import joint_round, structured_objective
         from .metrics import pdj_curve
         from .utils.progress import progress
 
         # PDJ on training images the structured stage did not see (at most 100)
-        held = np.setdiff1d(np.arange(len(X)), subset)[:100]
+        X_held, y_held = data.read(np.setdiff1d(np.arange(len(data)), used)[:100])
 
         def record(proposer, appearance, structure, terms):
             row = dict(terms)
-            if held.size:
-                pred = structure.predict(appearance.transform(proposer.transform(X[held])))
-                row["held_out_pdj"] = pdj_curve(y[held], pred, PAPER_THRESHOLDS,
+            if len(X_held):
+                pred = structure.predict(appearance.transform(proposer.transform(X_held)))
+                row["held_out_pdj"] = pdj_curve(y_held, pred, PAPER_THRESHOLDS,
                                                 skeleton=structure.skeleton)[1].tolist()
             return row
 
-        features = appearance.transform(proposer.transform(X[subset]))
-        objective, hinge = structured_objective(structure, features, y[subset])
+        features = appearance.transform(proposer.transform(X_s))
+        objective, hinge = structured_objective(structure, features, y_s)
         history = [record(proposer, appearance, structure,
                           {"round": 0, "structured_objective": objective, "hinge": hinge})]
         rng = check_random_state(self.random_state)
@@ -766,7 +765,7 @@ class StructPose(BaseEstimator):
         for r in progress(range(1, self.joint_rounds + 1), verbose=self.verbose,
                           desc="joint training"):
             proposer, appearance, structure, features, terms = joint_round(
-                proposer, appearance, structure, X[subset], y[subset],
+                proposer, appearance, structure, X_s, y_s,
                 appearance.template_labels_[subset], features=features,
                 weight=self.joint_weight, random_state=rng, device=proposer.device)
             total = terms["fcn_mse"] + terms["appearance_ce"] + self.joint_weight * terms["hinge"]
@@ -780,9 +779,13 @@ class StructPose(BaseEstimator):
     def predict(self, X):
         """Joints of each image.
 
+        Works in chunks of :data:`~structpose.datasets.base.PREDICT_CHUNK`
+        images, so memory does not grow with ``len(X)`` beyond the result
+        (and the array ``X`` itself).
+
         Parameters
         ----------
-        X : array-like of shape (n_samples, height, width)
+        X : array-like of shape (n_samples, height, width) or DepthDataset
             Depth images, metres.
 
         Returns
@@ -791,7 +794,10 @@ class StructPose(BaseEstimator):
             ``(u, v, depth)``: pixels and metres.
         """
         check_is_fitted(self, "structures_")
-        X = self._check_X(X)
+        return np.concatenate([self._predict_chunk(images)
+                               for images in image_chunks(X, self._check_X)])
+
+    def _predict_chunk(self, X):
         proposals = self.proposer_.transform(X)
         for r, structure in enumerate(self.structures_):
             if r:
@@ -799,10 +805,22 @@ class StructPose(BaseEstimator):
             joints = structure.predict(self.appearance_.transform(proposals))
         return joints
 
-    def score(self, X, y):
-        """Mean PDJ over the paper's thresholds (0.05, 0.10, 0.15, 0.20)."""
+    def score(self, X, y=None):
+        """Mean PDJ over the paper's thresholds (0.05, 0.10, 0.15, 0.20).
+
+        ``y`` is None when ``X`` is a dataset (its joints are read in chunks).
+        """
         check_is_fitted(self, "structures_")
-        return average_pdj_score(y, self.predict(X), thresholds=PAPER_THRESHOLDS,
+        if isinstance(X, DepthDataset):
+            if y is not None:
+                raise ValueError("y must be None when X is a dataset (it carries its joints)")
+            # one pass: each chunk's images give the predictions, its labels the truth
+            chunks = [(self._predict_chunk(self._check_X(images)), joints)
+                      for _, images, joints in X.chunks(PREDICT_CHUNK)]
+            pred, y = (np.concatenate(parts) for parts in zip(*chunks))
+        else:
+            pred = self.predict(X)
+        return average_pdj_score(y, pred, thresholds=PAPER_THRESHOLDS,
                                  skeleton=self.structure_.skeleton)
 
 

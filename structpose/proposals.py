@@ -24,9 +24,10 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
-from ._torch import cpu_state, fold_batch_norm, resolve_device, seeded, to_device
+from ._torch import cpu_state, fold_batch_norm, read_batches, resolve_device, seeded, to_device
 from .candidates import (CHUNK, Proposals, grid_offsets, image_median, person_depth, read_depth,
                          subgrid_offsets)
+from .datasets.base import DepthDataset, as_dataset, image_chunks
 from .skeleton import K2HGD, Skeleton
 from .utils.progress import progress
 from .utils.validation import (check_bool, check_consistent_samples, check_depth_images,
@@ -238,6 +239,11 @@ class PartProposer(TransformerMixin, BaseEstimator):
         hard validation images it raised the arg-max PDJ at 0.05/0.10/0.15/0.20
         from 22.2/47.4/60.1/66.8 % to 23.4/49.3/61.5/68.2 %
         (``benchmarks/bench_proposals.py``).
+    num_workers : int, default=0
+        Processes that read training batches ahead when ``X`` is a
+        :class:`~structpose.datasets.DepthDataset` (a torch ``DataLoader``);
+        0 reads in the training process, which is as fast for arrays in
+        memory. The batches and results do not depend on it.
     device : str or torch.device, default="auto"
         ``"auto"`` uses CUDA when available.
     random_state : int, RandomState instance or None, default=None
@@ -272,7 +278,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                  weight_decay=5e-4,
                  batch_size=20, sigma=4.0, window=17, spacing=2, box_size=10, max_shift=16,
                  width=16, validation_fraction=0.1, n_iter_no_change=3, tol=1e-3,
-                 keep_heatmaps=True, flip_test=True, device="auto",
+                 keep_heatmaps=True, flip_test=True, num_workers=0, device="auto",
                  random_state=None, verbose=0):
         self.skeleton = skeleton
         self.n_epochs = n_epochs
@@ -292,6 +298,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         self.tol = tol
         self.keep_heatmaps = keep_heatmaps
         self.flip_test = flip_test
+        self.num_workers = num_workers
         self.device = device
         self.random_state = random_state
         self.verbose = verbose
@@ -311,6 +318,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         for name in ("momentum", "weight_decay", "tol"):
             check_positive(getattr(self, name), name, allow_zero=True)
         check_positive(self.max_shift, "max_shift", integer=True, allow_zero=True)
+        check_positive(self.num_workers, "num_workers", integer=True, allow_zero=True)
         check_bool(self.flip_test, "flip_test")
         if not 0 < self.validation_fraction < 1:
             raise ValueError(f"validation_fraction must be in (0, 1), got "
@@ -326,25 +334,26 @@ class PartProposer(TransformerMixin, BaseEstimator):
                 "heat map); use a smaller window or spacing")
 
     # -- training -------------------------------------------------------------
-    def fit(self, X, y):
+    def fit(self, X, y=None):
         """Train the FCN.
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, height, width)
-            Depth images in metres (0 = no reading).
-        y : array-like of shape (n_samples, n_parts, 2 or 3)
-            Joint positions; only ``(u, v)`` (pixels) is used.
+        X : array-like of shape (n_samples, height, width) or DepthDataset
+            Depth images in metres (0 = no reading). A dataset is streamed:
+            one batch in memory at a time (read by ``num_workers`` processes).
+        y : array-like of shape (n_samples, n_parts, 2 or 3), default=None
+            Joint positions; only ``(u, v)`` (pixels) is used. None when ``X``
+            is a dataset.
 
         Returns
         -------
         self : PartProposer
         """
         self._check_params()
-        X = check_depth_images(X, "X")
-        y = check_joints(y, self.skeleton.n_joints, "y", n_dims=(2, 3))
-        check_consistent_samples(X=X, y=y)
-        n_samples, height, width = X.shape
+        data = as_dataset(X, y, n_joints=self.skeleton.n_joints, n_dims=(2, 3),
+                          check_labels=False)
+        n_samples, height, width = data.shape
         self._check_window((height, width))
         n_val = int(round(self.validation_fraction * n_samples))
         if n_val < 1 or n_val >= n_samples:
@@ -357,11 +366,13 @@ class PartProposer(TransformerMixin, BaseEstimator):
         rng = check_random_state(self.random_state)
         order = rng.permutation(n_samples)
         val_idx, train_idx = order[:n_val], order[n_val:]
-        joints = np.stack([np.clip(y[..., 0], 0, width - 1), np.clip(y[..., 1], 0, height - 1)],
-                          axis=-1)
-        # np.require: torch cannot wrap read-only arrays (e.g. memory-mapped data).
-        X_t = torch.from_numpy(np.require(X, requirements="W"))
-        joints_t = torch.from_numpy(joints).float()
+
+        def tensors(images, joints):
+            # Joints outside the image are clipped to its border for the targets.
+            uv = np.stack([np.clip(joints[..., 0], 0, width - 1),
+                           np.clip(joints[..., 1], 0, height - 1)], axis=-1)
+            return torch.from_numpy(images), torch.from_numpy(uv).float()
+
         device = resolve_device(self.device)
         perm = torch.as_tensor(np.array(self.skeleton.flip_permutation))
 
@@ -376,15 +387,16 @@ class PartProposer(TransformerMixin, BaseEstimator):
             for epoch in bar:
                 network.train()
                 shuffled = train_idx[torch.randperm(len(train_idx), generator=generator).numpy()]
+                batches = [batch for batch in _chunks(shuffled, self.batch_size)
+                           # batch norm cannot train on one value per channel
+                           if len(batch) > 1 or _lowest_resolution((height, width)) != (1, 1)]
                 total = 0.0
-                for start in range(0, len(shuffled), self.batch_size):
-                    batch = torch.from_numpy(shuffled[start:start + self.batch_size])
-                    if len(batch) == 1 and _lowest_resolution((height, width)) == (1, 1):
-                        continue        # batch norm cannot train on one value per channel
-                    flip = torch.rand(len(batch), generator=generator) < 0.5
-                    shift = torch.randint(-self.max_shift, self.max_shift + 1, (len(batch), 2),
+                for batch in read_batches(data, batches, num_workers=self.num_workers):
+                    images, joints = tensors(*batch)
+                    flip = torch.rand(len(images), generator=generator) < 0.5
+                    shift = torch.randint(-self.max_shift, self.max_shift + 1, (len(images), 2),
                                           generator=generator)
-                    images, moved = augment(X_t[batch], joints_t[batch], flip, shift, perm)
+                    images, moved = augment(images, joints, flip, shift, perm)
                     loss = self._loss(network, images.to(device), moved.to(device), heat_shape)
                     optimizer.zero_grad()
                     loss.backward()
@@ -393,14 +405,17 @@ class PartProposer(TransformerMixin, BaseEstimator):
                         # keeps SGD at the paper's lr=0.01 stable (Adam is scale-free).
                         nn.utils.clip_grad_norm_(network.parameters(), 1.0)
                     optimizer.step()
-                    total += loss.item() * len(batch)
+                    total += loss.item() * len(images)
                 schedule.step()
                 history["train_loss"].append(total / len(train_idx))
                 network.eval()
                 with torch.no_grad():
-                    val = sum(self._loss(network, X_t[idx].to(device),
-                                         joints_t[idx].to(device), heat_shape).item() * len(idx)
-                              for idx in _chunks(torch.from_numpy(val_idx), CHUNK))
+                    val = 0.0
+                    for batch in read_batches(data, list(_chunks(val_idx, CHUNK)),
+                                              num_workers=self.num_workers):
+                        images, joints = tensors(*batch)
+                        val += self._loss(network, images.to(device), joints.to(device),
+                                          heat_shape).item() * len(images)
                 history["val_loss"].append(val / n_val)
                 bar.set_postfix(train=f"{history['train_loss'][-1]:.4g}",
                                 val=f"{history['val_loss'][-1]:.4g}")
@@ -447,6 +462,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
     def _check_X(self, X):
         check_is_fitted(self, "network_")
         check_bool(self.flip_test, "flip_test")
+        if isinstance(X, DepthDataset):
+            X = X.read()[0]
         X = check_depth_images(X, "X")
         self._check_window(X.shape[1:])
         return X
@@ -456,8 +473,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, height, width)
-            Depth images in metres.
+        X : array-like of shape (n_samples, height, width) or DepthDataset
+            Depth images in metres (a dataset is read whole).
 
         Returns
         -------
@@ -514,8 +531,12 @@ class PartProposer(TransformerMixin, BaseEstimator):
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, height, width)
-            Depth images in metres (0 = no reading).
+        X : array-like of shape (n_samples, height, width) or DepthDataset
+            Depth images in metres (0 = no reading). The proposals hold every
+            image and its candidates (about 0.7 MB per image with
+            ``keep_heatmaps``), so a dataset is read whole: transform subsets
+            of a large one (``dataset[indices]``), or use
+            ``StructPose.predict``, which works in chunks.
         centres : array-like of shape (n_samples, n_parts, 2 or 3), default=None
             ``(u, v[, depth])`` around which to centre each part's window
             instead of its heat-map maximum (e.g. a structured estimate, for a
@@ -535,7 +556,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         offsets = grid_offsets(self.window, self.spacing)
         half = (self.window - 1) * self.spacing / 2
         positions = np.empty((n, k, self.window ** 2, 3))
-        heat = np.empty((n, k, self.window ** 2))
+        heat = np.empty((n, k, self.window ** 2), np.float32)
         peaks = np.empty((n, k, 3))
         kept = [] if self.keep_heatmaps else None
         start = 0
@@ -570,8 +591,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, height, width)
-            Depth images in metres.
+        X : array-like of shape (n_samples, height, width) or DepthDataset
+            Depth images in metres; a dataset is read in chunks.
 
         Returns
         -------
@@ -579,15 +600,15 @@ class PartProposer(TransformerMixin, BaseEstimator):
             ``(u, v, depth)``: pixels, metres (depth read robustly around the
             rounded maximum).
         """
-        X = self._check_X(X)
         peaks = []
-        start = 0
-        for maps in self._heatmap_chunks(X):
-            depth = X[start:start + len(maps)]
-            uv = self._peaks(maps)
-            z = read_depth(depth, uv, image_median(depth))
-            peaks.append(np.concatenate([uv, z[..., None]], axis=-1))
-            start += len(maps)
+        for images in image_chunks(X, self._check_X):
+            start = 0
+            for maps in self._heatmap_chunks(images):
+                depth = images[start:start + len(maps)]
+                uv = self._peaks(maps)
+                z = read_depth(depth, uv, image_median(depth))
+                peaks.append(np.concatenate([uv, z[..., None]], axis=-1))
+                start += len(maps)
         return np.concatenate(peaks)
 
     def __getstate__(self):

@@ -187,8 +187,10 @@ def test_transform_feature_layout(fitted, data):
     q = fitted.transform(p)
     assert q.features.shape == (12, 19, WINDOW ** 2, 5)
     assert q.feature_names == ["heat", "match_0", "match_1", "match_2", "match_sum"]
-    np.testing.assert_array_equal(q.features[..., 0], p.heat)
-    np.testing.assert_allclose(q.features[..., -1], q.features[..., 1:4].sum(-1))
+    np.testing.assert_array_equal(q.features[..., 0], p.heat.astype(np.float32))
+    assert q.features.dtype == np.float32      # the network's precision, half the memory
+    # float32 sums in another order: equal to float32 rounding
+    np.testing.assert_allclose(q.features[..., -1], q.features[..., 1:4].sum(-1), rtol=1e-6)
     np.testing.assert_array_equal(q.positions, p.positions)
 
 

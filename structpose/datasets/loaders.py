@@ -26,6 +26,10 @@ default is 1. Scaled data must look metric (median valid depth 0.3-10 m,
 :func:`~structpose.utils.validation.check_depth_images`), else a ValueError
 says what the units look like.
 
+:class:`K2HPDDataset` and :class:`ITOPDataset` give the same samples lazily,
+as :class:`~structpose.datasets.base.DepthDataset` streams in metres, through
+the same readers.
+
 The readers need the ``io`` extra (Pillow for K2HPD, h5py for ITOP):
 ``pip install 'structpose[io]'``. They are imported only when a loader runs.
 """
@@ -35,6 +39,7 @@ import importlib
 from contextlib import ExitStack, contextmanager
 from os import PathLike
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt
@@ -42,8 +47,10 @@ from scipy.ndimage import distance_transform_edt
 from ..skeleton import ITOP, K2HGD
 from ..utils.progress import progress
 from ..utils.validation import check_depth_images, check_joints_against_images, check_positive
+from .base import DepthDataset
+from .disk import _stamp
 
-__all__ = ["load_k2hpd", "load_itop", "K2HPD_FILE_ORDER"]
+__all__ = ["load_k2hpd", "load_itop", "K2HPDDataset", "ITOPDataset", "K2HPD_FILE_ORDER"]
 
 K2HPD_FILE_ORDER = (
     "Head", "Neck", "MiddleSpine",
@@ -159,6 +166,29 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
     The full training split is about 12 GB as float32; use ``max_samples`` or
     ``indices`` to load part of it.
     """
+    source = _k2hpd_source(root, split, joint_order, depth_scale)
+    selection = _select(len(source.names), indices, max_samples, source=source.annotation_path)
+    Image = _import_optional("PIL.Image", "Pillow", "load_k2hpd")
+    X, y, filled = _read_k2hpd(Image, source, selection, depth_scale, verbose=verbose)
+    if depth_scale is not None:
+        _check_units(X, y, f"K2HPD depth (levels times depth_scale={depth_scale!r})")
+    if return_info:
+        return X, y, {"names": [source.names[i] for i in selection], "depth_filled": filled}
+    return X, y
+
+
+class _K2HPDSource(NamedTuple):
+    """A K2HPD split: where it lies and its annotations, images not read."""
+
+    annotation_path: Path
+    image_dir: Path
+    names: list          # image name of each sample, as annotated
+    line_numbers: np.ndarray   # (n_samples,) annotation line of each sample
+    uv: np.ndarray       # (n_samples, 19, 2) float64 (u, v) pixels, K2HGD order
+
+
+def _k2hpd_source(root, split, joint_order, depth_scale):
+    """Validate the arguments and the layout, and parse the annotation file."""
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     column_of_joint = _k2hpd_columns(joint_order)
@@ -179,14 +209,27 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
         raise FileNotFoundError(f"K2HPD image folder not found: {image_dir}")
 
     entries = _parse_k2hpd_annotations(annotation_path, n_joints=K2HGD.n_joints)
-    selection = _select(len(entries), indices, max_samples, source=annotation_path)
-    Image = _import_optional("PIL.Image", "Pillow", "load_k2hpd")
+    uv = np.empty((len(entries), K2HGD.n_joints, 2))
+    for i, (_, _, coords) in enumerate(entries):
+        uv[i] = coords[column_of_joint]
+    return _K2HPDSource(annotation_path, image_dir, [name for _, name, _ in entries],
+                        np.array([line for line, _, _ in entries], dtype=np.intp), uv)
 
-    names, X, uv = [], None, np.empty((selection.size, K2HGD.n_joints, 2))
+
+def _read_k2hpd(Image, source, selection, depth_scale, *, image_shape=None, verbose=0):
+    """Images and joints of samples ``selection`` of ``source``.
+
+    ``image_shape`` (default: that of the first image read) is the shape every
+    image must have. Returns ``X`` float32 (levels, times ``depth_scale`` when
+    not None), ``y`` float64 ``(u, v, depth)`` in the units of ``X`` and the
+    ``depth_filled`` mask of :func:`_depth_at_joints`.
+    """
+    X = None if image_shape is None else np.empty((selection.size,) + tuple(image_shape),
+                                                  dtype=np.float32)
     for i, entry in enumerate(progress(selection, verbose=verbose, desc="K2HPD images")):
-        line_number, name, coords = entries[entry]
-        image_path = _k2hpd_image_path(image_dir, name)
-        image = _read_k2hpd_png(Image, image_path, annotation_path, line_number)
+        image_path = _k2hpd_image_path(source.image_dir, source.names[entry])
+        image = _read_k2hpd_png(Image, image_path, source.annotation_path,
+                                source.line_numbers[entry])
         if X is None:
             X = np.empty((selection.size,) + image.shape, dtype=np.float32)
         elif image.shape != X.shape[1:]:
@@ -194,18 +237,13 @@ def load_k2hpd(root, split="train", *, joint_order=K2HPD_FILE_ORDER, indices=Non
                 f"{image_path}: image of shape {image.shape} "
                 f"(height, width), but the first image has shape {X.shape[1:]}")
         X[i] = image
-        uv[i] = coords[column_of_joint]
-        names.append(name)
-
+    uv = source.uv[selection]
     level, filled = _depth_at_joints(X, uv)
     y = np.concatenate([uv, level[..., None]], axis=2)
     if depth_scale is not None:
         X *= np.float32(depth_scale)
         y[..., 2] *= depth_scale
-        _check_units(X, y, f"K2HPD depth (levels times depth_scale={depth_scale!r})")
-    if return_info:
-        return X, y, {"names": names, "depth_filled": filled}
-    return X, y
+    return X, y, filled
 
 
 def _k2hpd_columns(joint_order):
@@ -308,7 +346,8 @@ def _depth_at_joints(X, uv):
     rows = np.rint(uv[..., 1]).astype(np.intp)
     inside = (cols >= 0) & (cols < width) & (rows >= 0) & (rows < height)
     cols, rows = np.clip(cols, 0, width - 1), np.clip(rows, 0, height - 1)
-    depth = np.take_along_axis(X.reshape(len(X), -1), rows * width + cols, axis=1)
+    depth = np.take_along_axis(X.reshape(len(X), height * width), rows * width + cols,
+                               axis=1)
     depth = depth.astype(np.float64)
     filled = ~inside | (depth <= 0)
     # The distance transform is the expensive part: only for images that need it.
@@ -400,18 +439,13 @@ def load_itop(path_or_prefix, *, valid_only=True, coordinates="image", indices=N
     h5py = _import_optional("h5py", "h5py", "load_itop")
 
     labels = _read_itop_labels(h5py, labels_path)
-    available = (np.flatnonzero(labels["is_valid"]) if valid_only
-                 else np.arange(labels["is_valid"].size))
+    available = _itop_available(labels, valid_only)
     rows = available[_select(available.size, indices, max_samples, source=labels_path)]
-    image_uv, world = _itop_joints(labels, rows, labels_path)
+    image_y, world = _itop_targets(labels, rows, labels_path, depth_scale)
     X = _read_itop_depth(h5py, depth_path, labels_path, labels["id"], rows, verbose)
-    if depth_scale != 1:
-        X *= np.float32(depth_scale)
-        world *= depth_scale
-
-    y = world if coordinates == "world" else np.concatenate([image_uv, world[..., 2:]], axis=2)
-    _check_units(X, y, f"ITOP depth ({depth_path.name}, depth_scale={depth_scale!r})",
-                 f"ITOP labels ({labels_path.name}, depth_scale={depth_scale!r})")
+    X = _scale_itop_depth(X, depth_scale)
+    y = world if coordinates == "world" else image_y
+    _check_itop_units(X, y, depth_path, labels_path, depth_scale)
     if return_info:
         info = {"ids": [_frame_id(i) for i in labels["id"][rows]],
                 "is_valid": labels["is_valid"][rows],
@@ -419,6 +453,32 @@ def load_itop(path_or_prefix, *, valid_only=True, coordinates="image", indices=N
                 "world_joints": world.copy()}
         return X, y, info
     return X, y
+
+
+def _itop_available(labels, valid_only):
+    """File positions of the frames a split offers: the valid ones when ``valid_only``."""
+    return (np.flatnonzero(labels["is_valid"]) if valid_only
+            else np.arange(labels["is_valid"].size))
+
+
+def _itop_targets(labels, rows, labels_path, depth_scale):
+    """``(u, v, Z)`` and ``(X, Y, Z)`` joints of file positions ``rows``, lengths scaled."""
+    image_uv, world = _itop_joints(labels, rows, labels_path)
+    if depth_scale != 1:
+        world *= depth_scale
+    return np.concatenate([image_uv, world[..., 2:]], axis=2), world
+
+
+def _scale_itop_depth(X, depth_scale):
+    """Depth maps (in place) times ``depth_scale``: metres."""
+    if depth_scale != 1:
+        X *= np.float32(depth_scale)
+    return X
+
+
+def _check_itop_units(X, y, depth_path, labels_path, depth_scale):
+    _check_units(X, y, f"ITOP depth ({depth_path.name}, depth_scale={depth_scale!r})",
+                 f"ITOP labels ({labels_path.name}, depth_scale={depth_scale!r})")
 
 
 def _itop_joints(labels, rows, labels_path):
@@ -511,38 +571,189 @@ def _frame_id(raw):
 def _read_itop_depth(h5py, path, labels_path, label_ids, rows, verbose):
     """Depth maps of file positions ``rows``, as float32 metres, 0 = no reading."""
     with _open_hdf5(h5py, path, _ITOP_DEPTH_KEYS) as f:
-        ids, data = f["id"][()], f["data"]
-        if ids.ndim != 1:
-            raise ValueError(f"{path}: dataset 'id' must have shape (n_frames,), got {ids.shape}")
-        if data.ndim != 3 or data.shape[0] != ids.shape[0]:
-            raise ValueError(
-                f"{path}: dataset 'data' must have shape (n_frames={ids.shape[0]}, height, "
-                f"width), got {data.shape}")
-        if ids.shape != label_ids.shape:
-            raise ValueError(
-                f"{path} has {ids.shape[0]} frames but {labels_path} has "
-                f"{label_ids.shape[0]}")
-        mismatch = np.flatnonzero(ids != label_ids)
-        if mismatch.size:
-            k = mismatch[0]
-            raise ValueError(
-                f"frame ids differ between {path} and {labels_path} at {mismatch.size} "
-                f"position(s), first at {k}: {_frame_id(ids[k])!r} vs "
-                f"{_frame_id(label_ids[k])!r}")
-        # Read contiguous spans in file order, at most _ITOP_BLOCK frames each
-        # (h5py point selections are slow and gzip streams only seek forward
-        # cheaply), then put the frames in the order of ``rows``.
-        unique_rows, position = np.unique(rows, return_inverse=True)
-        block = unique_rows // _ITOP_BLOCK
-        starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
-        ends = np.r_[starts[1:], unique_rows.size]
-        X = np.empty((unique_rows.size,) + data.shape[1:], dtype=np.float32)
-        for lo, hi in progress(zip(starts, ends), verbose=verbose, desc="ITOP depth",
-                               total=starts.size):
-            first = unique_rows[lo]
-            frames = data[first:unique_rows[hi - 1] + 1][unique_rows[lo:hi] - first]
-            X[lo:hi] = np.where(np.isfinite(frames), frames, 0)
+        _check_itop_depth(f, path, labels_path, label_ids)
+        return _read_itop_frames(f["data"], rows, verbose)
+
+
+def _check_itop_depth(f, path, labels_path, label_ids):
+    """Check the open depth file ``f`` against the labels' frame ids."""
+    ids, data = f["id"][()], f["data"]
+    if ids.ndim != 1:
+        raise ValueError(f"{path}: dataset 'id' must have shape (n_frames,), got {ids.shape}")
+    if data.ndim != 3 or data.shape[0] != ids.shape[0]:
+        raise ValueError(
+            f"{path}: dataset 'data' must have shape (n_frames={ids.shape[0]}, height, "
+            f"width), got {data.shape}")
+    if ids.shape != label_ids.shape:
+        raise ValueError(
+            f"{path} has {ids.shape[0]} frames but {labels_path} has "
+            f"{label_ids.shape[0]}")
+    mismatch = np.flatnonzero(ids != label_ids)
+    if mismatch.size:
+        k = mismatch[0]
+        raise ValueError(
+            f"frame ids differ between {path} and {labels_path} at {mismatch.size} "
+            f"position(s), first at {k}: {_frame_id(ids[k])!r} vs "
+            f"{_frame_id(label_ids[k])!r}")
+
+
+def _read_itop_frames(data, rows, verbose=0):
+    """Frames ``rows`` (file positions) of the HDF5 dataset ``data``, float32, 0 = no reading."""
+    # Read contiguous spans in file order, at most _ITOP_BLOCK frames each
+    # (h5py point selections are slow and gzip streams only seek forward
+    # cheaply), then put the frames in the order of ``rows``.
+    unique_rows, position = np.unique(rows, return_inverse=True)
+    X = np.empty((unique_rows.size,) + data.shape[1:], dtype=np.float32)
+    if unique_rows.size == 0:
+        return X
+    block = unique_rows // _ITOP_BLOCK
+    starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
+    ends = np.r_[starts[1:], unique_rows.size]
+    for lo, hi in progress(zip(starts, ends), verbose=verbose, desc="ITOP depth",
+                           total=starts.size):
+        first = unique_rows[lo]
+        frames = data[first:unique_rows[hi - 1] + 1][unique_rows[lo:hi] - first]
+        X[lo:hi] = np.where(np.isfinite(frames), frames, 0)
     return X if np.array_equal(position, np.arange(unique_rows.size)) else X[position]
+
+
+# -- streaming datasets -------------------------------------------------------------
+class K2HPDDataset(DepthDataset):
+    """A K2HPD split read lazily, in metres: :func:`load_k2hpd` by sample.
+
+    The constructor validates the arguments and the layout, parses the
+    annotation file (the ``(u, v)`` of every sample stay in memory, 19 x 2
+    floats each) and reads the first image only, to learn
+    :attr:`image_shape` and check that ``depth_scale`` gives metric depth;
+    each read then opens just the PNGs it returns. A read of samples ``idx``
+    equals ``load_k2hpd(root, split, joint_order=joint_order,
+    depth_scale=depth_scale, indices=idx)``: ``X`` float32 of shape
+    ``(n, 212, 256)`` (the files' size), metres (8-bit levels times
+    ``depth_scale``), 0 = no reading; ``y`` float64 of shape ``(n, 19, 3)``,
+    ``(u, v, depth)`` in K2HGD order, pixels and metres, the depth taken from
+    the image at the joint (nearest valid pixel at holes).
+
+    Parameters
+    ----------
+    root : str or path-like
+        Dataset folder (the one that contains ``depth_data``).
+    split : {"train", "test"}, default="train"
+    joint_order : sequence of 19 str, default=K2HPD_FILE_ORDER
+        As in :func:`load_k2hpd`.
+    depth_scale : float
+        Metres per stored 8-bit level; required (K2HPD publishes no scale:
+        e.g. ``4.5 / 255`` if level 255 meant 4.5 m; state it with results).
+
+    Raises
+    ------
+    ValueError, FileNotFoundError, NotADirectoryError, ImportError
+        As :func:`load_k2hpd`, and ValueError if ``depth_scale`` is None.
+    """
+
+    def __init__(self, root, split="train", *, joint_order=K2HPD_FILE_ORDER, depth_scale=None):
+        if depth_scale is None:
+            raise ValueError(
+                "K2HPDDataset needs depth_scale (metres per 8-bit level): K2HPD stores depth "
+                "as 8-bit levels, not metres, and publishes no scale; pass e.g. "
+                f"depth_scale={4.5 / 255:.4g} if level 255 is 4.5 m, and report it with the "
+                "results")
+        self._source = _k2hpd_source(root, split, joint_order, depth_scale)
+        self.root, self.split, self.depth_scale = Path(root).expanduser(), split, depth_scale
+        self.joint_order = tuple(str(name) for name in joint_order)
+        first = _select(len(self._source.names), [0], None, source=self._source.annotation_path)
+        Image = _import_optional("PIL.Image", "Pillow", "K2HPDDataset")
+        X, y, _ = _read_k2hpd(Image, self._source, first, depth_scale)
+        _check_units(X, y, f"K2HPD depth (levels times depth_scale={depth_scale!r}, first "
+                           "image)")
+        self.image_shape = X.shape[1:]
+        self.n_joints = K2HGD.n_joints
+
+    @property
+    def names(self):
+        """Image name of each sample (list of str), as annotated."""
+        return self._source.names
+
+    def __len__(self):
+        return len(self._source.names)
+
+    def _read(self, indices):
+        Image = _import_optional("PIL.Image", "Pillow", "K2HPDDataset")
+        X, y, _ = _read_k2hpd(Image, self._source, indices, self.depth_scale,
+                              image_shape=self.image_shape)
+        return X, y
+
+
+class ITOPDataset(DepthDataset):
+    """An ITOP split read lazily: :func:`load_itop` (image coordinates) by sample.
+
+    The constructor reads the labels file in full (it is small), checks the
+    depth file's frame ids against it and reads its first frame, to learn
+    :attr:`image_shape` and check that ``depth_scale`` gives metric depth;
+    each read then opens the depth file, reads only its frames (contiguous
+    spans, in file order) and closes it, so no HDF5 handle outlives a read
+    and the dataset pickles to DataLoader worker processes. A read of samples
+    ``idx`` equals ``load_itop(path_or_prefix, valid_only=valid_only,
+    depth_scale=depth_scale, indices=idx)``: ``X`` float32 of shape
+    ``(n, 240, 320)``, metres, 0 = no reading; ``y`` float64 of shape
+    ``(n, 15, 3)``, ``(u, v, Z)`` in ITOP order, pixels and metres.
+
+    Parameters
+    ----------
+    path_or_prefix : str or path-like, or (path, path)
+        As in :func:`load_itop`; the depth file must be uncompressed (``.h5``),
+        the labels may be ``.h5.gz``.
+    valid_only : bool, default=True
+        Offer only the frames whose ``is_valid`` flag is set.
+    depth_scale : float, default=1.0
+        Metres per stored unit of the depth maps and of the labels.
+
+    Raises
+    ------
+    ValueError, FileNotFoundError, TypeError, ImportError
+        As :func:`load_itop`, and ValueError for a ``.h5.gz`` depth file.
+    """
+
+    def __init__(self, path_or_prefix, *, valid_only=True, depth_scale=1.0):
+        check_positive(depth_scale, "depth_scale")
+        depth_path, labels_path = _itop_paths(path_or_prefix)
+        if depth_path.suffix == ".gz":
+            raise ValueError(
+                f"{depth_path}: ITOPDataset reads depth frames at random, which is too slow "
+                f"through gzip; decompress the file once with gunzip {depth_path} (the "
+                "uncompressed .h5 next to it is then used) or use load_itop")
+        h5py = _import_optional("h5py", "h5py", "ITOPDataset")
+        labels = _read_itop_labels(h5py, labels_path)
+        rows = _itop_available(labels, valid_only)
+        rows = rows[_select(rows.size, None, None, source=labels_path)]
+        self.joints, _ = _itop_targets(labels, rows, labels_path, depth_scale)
+        self.ids = [_frame_id(i) for i in labels["id"][rows]]
+        with _open_hdf5(h5py, depth_path, _ITOP_DEPTH_KEYS) as f:
+            _check_itop_depth(f, depth_path, labels_path, labels["id"])
+            self._data_shape = f["data"].shape
+            X = _scale_itop_depth(_read_itop_frames(f["data"], rows[:1]), depth_scale)
+        _check_itop_units(X, self.joints[:1], depth_path, labels_path, depth_scale)
+        self._rows = rows
+        self._depth_path, self._labels_path = depth_path, labels_path
+        self.valid_only, self.depth_scale = valid_only, depth_scale
+        self.image_shape = self._data_shape[1:]
+        self.n_joints = ITOP.n_joints
+        # Pickled with the dataset, so that a cache keyed on it sees a rewritten file.
+        self._stamp = _stamp(depth_path)
+
+    def __len__(self):
+        return len(self._rows)
+
+    def _read(self, indices):
+        h5py = _import_optional("h5py", "h5py", "ITOPDataset")
+        # Opened per read: h5py handles must not cross DataLoader worker processes.
+        with _open_hdf5(h5py, self._depth_path, _ITOP_DEPTH_KEYS) as f:
+            data = f["data"]
+            if data.shape != self._data_shape:
+                raise ValueError(
+                    f"{self._depth_path}: dataset 'data' has shape {data.shape}, but had "
+                    f"{self._data_shape} when the ITOPDataset was opened (the file changed)")
+            X = _read_itop_frames(data, self._rows[indices])
+        return _scale_itop_depth(X, self.depth_scale), self.joints[indices]
 
 
 # -- shared helpers ---------------------------------------------------------------

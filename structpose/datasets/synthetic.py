@@ -236,12 +236,21 @@ def make_depth_poses(n_samples=100, *, image_shape=(212, 256), camera=None,
     ((4, 212, 256), (4, 19, 3))
     """
     check_positive(n_samples, "n_samples", integer=True)
-    n_samples = int(n_samples)
     camera = _check_camera(camera, image_shape)
     level = _check_difficulty(difficulty)
-    entropy = check_random_state(random_state).randint(0, 2 ** 32, size=4, dtype=np.uint64)
-    seeds = np.random.SeedSequence([int(e) for e in entropy]).spawn(n_samples)
+    return render_samples(sample_seeds(n_samples, random_state), camera, level,
+                          return_info=return_info, n_jobs=n_jobs)
 
+
+def sample_seeds(n_samples, random_state):
+    """One independent seed per sample: sample ``i``'s is the same whatever ``n_samples``."""
+    entropy = check_random_state(random_state).randint(0, 2 ** 32, size=4, dtype=np.uint64)
+    return np.random.SeedSequence([int(e) for e in entropy]).spawn(int(n_samples))
+
+
+def render_samples(seeds, camera, level, *, return_info=False, n_jobs=None):
+    """``make_depth_poses`` for given per-sample ``seeds``, a validated camera and level."""
+    n_samples = len(seeds)
     X = np.empty((n_samples, camera.height, camera.width), np.float32)
     n_joints = K2HGD.n_joints
     y = np.empty((n_samples, n_joints, 3))

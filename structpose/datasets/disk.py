@@ -1,0 +1,202 @@
+"""A dataset on disk: depth as uint16 millimetres in ``.npy`` files, read by sample.
+
+Layout of a dataset folder::
+
+    folder/
+        depth.npy     uint16 (n_samples, height, width), millimetres, 0 = no reading
+        joints.npy    float64 (n_samples, n_joints, 3), (u, v, depth): pixels and metres
+
+Both are plain NumPy files (``np.load(folder / "depth.npy", mmap_mode="r")``
+opens the images without reading them). Millimetres are the sensors' own
+unit and the renderer's quantisation, so the round trip through uint16 is
+exact to 1 mm, at half the size of float32 metres: 60,000 images of
+212 x 256 take 6.5 GB.
+
+:class:`NpyDataset` reads images with positioned reads (``os.pread``) rather
+than through a memory map, so the pages it touches stay in the operating
+system's file cache and are not counted in the process's resident memory.
+"""
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..utils.io import atomic_write
+from ..utils.progress import progress
+from ..utils.validation import check_positive
+from ..skeleton import K2HGD
+from .base import DepthDataset, as_dataset
+
+__all__ = ["NpyDataset", "save_dataset", "render_dataset"]
+
+_MM = np.float32(0.001)
+
+
+class NpyDataset(DepthDataset):
+    """The dataset stored in ``folder`` (see the module docstring).
+
+    Parameters
+    ----------
+    folder : str or path-like
+        Holds ``depth.npy`` and ``joints.npy``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If a file is missing.
+    ValueError
+        If the files are not of the documented dtypes and shapes.
+    """
+
+    def __init__(self, folder):
+        self.folder = Path(folder).expanduser()
+        depth_path, joints_path = self.folder / "depth.npy", self.folder / "joints.npy"
+        for path in (depth_path, joints_path):
+            if not path.is_file():
+                raise FileNotFoundError(f"dataset file not found: {path} (a dataset folder "
+                                        "holds depth.npy and joints.npy; see save_dataset)")
+        depth = np.load(depth_path, mmap_mode="r")
+        if depth.dtype != np.uint16 or depth.ndim != 3 or not depth.flags.c_contiguous:
+            raise ValueError(f"{depth_path}: expected a C-ordered uint16 array of shape "
+                             f"(n_samples, height, width) in millimetres, got {depth.dtype} "
+                             f"of shape {depth.shape}")
+        self._offset = depth.offset
+        joints = np.load(joints_path)
+        if joints.ndim != 3 or joints.shape[0] != depth.shape[0] or joints.shape[2] != 3:
+            raise ValueError(f"{joints_path}: expected joints of shape ({depth.shape[0]}, "
+                             f"n_joints, 3), got {joints.shape}")
+        self.joints = joints.astype(np.float64, copy=False)
+        self.image_shape = depth.shape[1:]
+        self.n_joints = joints.shape[1]
+        self._depth_path = depth_path
+        # Pickled with the dataset, so that a cache keyed on it
+        # (StructPose(memory=)) sees a rewritten file.
+        self._stamp = _stamp(depth_path)
+
+    def __len__(self):
+        return len(self.joints)
+
+    def _read(self, indices):
+        height, width = self.image_shape
+        size = height * width * 2
+        X = np.empty((len(indices), height, width), np.float32)
+        buffer = np.empty((height, width), np.uint16)
+        with open(self._depth_path, "rb", buffering=0) as f:
+            for row, index in enumerate(indices):
+                got = os.preadv(f.fileno(), [memoryview(buffer).cast("B")],
+                                self._offset + int(index) * size)
+                if got != size:
+                    raise ValueError(f"{self._depth_path}: truncated at image {index}")
+                np.multiply(buffer, _MM, out=X[row])
+        return X, self.joints[indices]
+
+
+
+def _stamp(path):
+    stat = path.stat()
+    return stat.st_size, stat.st_mtime_ns
+
+
+def _to_millimetres(X):
+    """float metres -> uint16 millimetres (0 stays 0; beyond 65.5 m is refused)."""
+    mm = np.rint(np.asarray(X, dtype=np.float64) * 1000)
+    if (mm > np.iinfo(np.uint16).max).any():
+        raise ValueError("X holds depth beyond 65.535 m, which uint16 millimetres cannot store")
+    return mm.astype(np.uint16)
+
+
+def _open_folder(folder, overwrite):
+    folder = Path(folder).expanduser()
+    if folder.exists() and not folder.is_dir():
+        raise NotADirectoryError(f"{folder} is a file, expected a dataset folder")
+    existing = [p for p in (folder / "depth.npy", folder / "joints.npy") if p.exists()]
+    if existing and not overwrite:
+        raise FileExistsError(f"{existing[0]} exists; pass overwrite=True to replace it")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def save_dataset(folder, X, y, *, overwrite=False):
+    """Write depth images and joints as an :class:`NpyDataset` folder.
+
+    Parameters
+    ----------
+    folder : str or path-like
+    X : array-like of shape (n_samples, height, width)
+        Depth, metres (stored as rounded millimetres).
+    y : array-like of shape (n_samples, n_joints, 3)
+        ``(u, v, depth)``: pixels and metres.
+    overwrite : bool, default=False
+
+    Returns
+    -------
+    dataset : NpyDataset
+    """
+    data = as_dataset(X, y)
+    folder = _open_folder(folder, overwrite)
+
+    def write_depth(tmp):
+        depth = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint16, shape=data.shape)
+        for start, X_chunk, _ in data.chunks(1000):
+            depth[start:start + len(X_chunk)] = _to_millimetres(X_chunk)
+        depth.flush()
+
+    atomic_write(folder / "depth.npy", write_depth)
+    atomic_write(folder / "joints.npy", lambda tmp: np.save(tmp, data.y))
+    return NpyDataset(folder)
+
+
+def render_dataset(folder, n_samples, *, image_shape=(212, 256), camera=None,
+                   difficulty="normal", chunk_size=1000, overwrite=False, n_jobs=None,
+                   random_state=None, verbose=0):
+    """Render synthetic images straight to an :class:`NpyDataset` folder.
+
+    The images are those of ``make_depth_poses(n_samples, ...)`` with the same
+    arguments (sample ``i`` is the same whatever ``n_samples`` and
+    ``chunk_size``), rendered ``chunk_size`` at a time into a memory-mapped
+    file, so memory stays bounded by one chunk whatever ``n_samples``. The
+    files appear under their final names only when every chunk is written.
+
+    Parameters
+    ----------
+    folder : str or path-like
+    n_samples : int
+    image_shape, camera, difficulty, n_jobs, random_state
+        As in :func:`~structpose.datasets.make_depth_poses`.
+    chunk_size : int, default=1000
+        Images rendered per chunk (0.2 GB of float32 at 212 x 256).
+    overwrite : bool, default=False
+    verbose : int, default=0
+        Progress bar (with ETA) over chunks.
+
+    Returns
+    -------
+    dataset : NpyDataset
+    """
+    from .synthetic import _check_camera, _check_difficulty, render_samples, sample_seeds
+
+    check_positive(n_samples, "n_samples", integer=True)
+    check_positive(chunk_size, "chunk_size", integer=True)
+    camera = _check_camera(camera, image_shape)
+    level = _check_difficulty(difficulty)
+    folder = _open_folder(folder, overwrite)
+    seeds = sample_seeds(n_samples, random_state)
+    joints = np.empty((n_samples, K2HGD.n_joints, 3))
+
+    def write_depth(tmp):
+        depth = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint16,
+                                          shape=(n_samples, camera.height, camera.width))
+        bar = progress(total=n_samples, verbose=verbose, desc="render_dataset")
+        for start in range(0, n_samples, chunk_size):
+            stop = min(start + chunk_size, n_samples)
+            X, joints[start:stop] = render_samples(seeds[start:stop], camera, level,
+                                                   n_jobs=n_jobs)
+            depth[start:stop] = _to_millimetres(X)
+            bar.update(stop - start)
+        bar.close()
+        depth.flush()
+
+    atomic_write(folder / "depth.npy", write_depth)
+    atomic_write(folder / "joints.npy", lambda tmp: np.save(tmp, joints))
+    return NpyDataset(folder)
