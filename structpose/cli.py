@@ -1,4 +1,4 @@
-"""Command-line interface: ``structpose {preview,demo,train,evaluate,predict}``.
+"""Command-line interface: ``structpose {demo,train,evaluate,predict,preview,render}``.
 
 The CLI only wires estimators and datasets together; every algorithm lives in
 the library. Errors a user can fix (missing files, wrong formats, bad options)
@@ -47,6 +47,32 @@ def _run_preview(args):
     print(f"wrote {args.out} ({len(X)} samples, difficulty {args.difficulty})")
 
 
+def _add_render(subparsers):
+    p = subparsers.add_parser(
+        "render", help="render a synthetic training set to disk (for --data npy:FOLDER)",
+        description="Render synthetic depth images with their joints into a dataset folder "
+                    "(depth.npy: uint16 millimetres, joints.npy), chunk by chunk, so any "
+                    "size fits in memory; train on it with --data npy:FOLDER.")
+    p.add_argument("--n-samples", type=int, required=True, help="number of images")
+    p.add_argument("--difficulty", default="normal",
+                   help="easy | normal | hard, or a number in [0, 1] (default normal)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", required=True, help="dataset folder")
+    p.add_argument("--force", action="store_true", help="replace an existing dataset there")
+    p.add_argument("--n-jobs", type=int, default=None, help="rendering processes")
+    p.set_defaults(run=_run_render)
+
+
+def _run_render(args):
+    from .datasets import render_dataset
+
+    data = render_dataset(args.out, args.n_samples, difficulty=_difficulty(args.difficulty),
+                          random_state=args.seed, n_jobs=args.n_jobs, overwrite=args.force,
+                          verbose=1)
+    print(f"wrote {len(data)} images of {data.image_shape[0]}x{data.image_shape[1]} to "
+          f"{args.out} (train on it with --data npy:{args.out})")
+
+
 def _add_demo(subparsers):
     p = subparsers.add_parser(
         "demo", help="train and evaluate the whole method on synthetic data, write a report",
@@ -70,8 +96,10 @@ def _run_demo(args):
              n_jobs=args.n_jobs)
 
 
-_DATA_HELP = ("synthetic[:N[:DIFFICULTY]] (rendered; default N=1000, normal), k2hpd:ROOT "
-              "(K2HPD folder; --split), or itop:PREFIX (e.g. /data/ITOP_side_train)")
+_DATA_HELP = ("synthetic[:N[:DIFFICULTY]] (rendered in memory; default N=1000, normal), "
+              "npy:FOLDER (a dataset written by `structpose render`), k2hpd:ROOT (K2HPD "
+              "folder; --split), or itop:PREFIX (e.g. /data/ITOP_side_train); all but "
+              "synthetic are streamed from disk")
 
 
 def _depth_scale(value):
@@ -96,50 +124,53 @@ def _unit_error(exc):
 
 
 def load_data(spec, *, split="train", seed=0, depth_scale=None):
-    """Resolve a ``--data`` specification to ``(X, y, skeleton, camera)``.
+    """Resolve a ``--data`` specification to ``(dataset, skeleton, camera)``.
 
-    ``depth_scale`` (``--depth-scale``) is the metres per stored unit of the
-    dataset's depth: None takes the format's unit (ITOP: metres); K2HPD
-    stores 8-bit levels without a published scale, so it needs one. The
-    loaders refuse data that does not then look metric.
+    The dataset is a :class:`~structpose.datasets.DepthDataset`: rendered
+    synthetic data are in memory, the others are read from disk batch by
+    batch (``StructPose`` never holds them whole). ``depth_scale``
+    (``--depth-scale``) is the metres per stored unit of the dataset's
+    depth: None takes the format's unit (ITOP: metres; ``npy:``: millimetres
+    by construction); K2HPD stores 8-bit levels without a published scale,
+    so it needs one. Data that do not then look metric are refused.
     """
+    from .datasets import ArrayDataset, ITOPDataset, K2HPDDataset, NpyDataset
+
     kind, _, rest = spec.partition(":")
+    if kind in ("synthetic", "npy") and depth_scale is not None:
+        raise CLIError(f"--depth-scale applies to k2hpd: and itop: data; --data {spec!r} "
+                       + ("is rendered in metres" if kind == "synthetic"
+                          else "holds millimetres and is read as metres"))
     if kind == "synthetic":
         from .datasets import make_depth_poses
 
-        if depth_scale is not None:
-            raise CLIError(f"--depth-scale applies to k2hpd: and itop: data; --data {spec!r} "
-                           "is rendered in metres")
         parts = rest.split(":") if rest else []
         try:
             n = int(parts[0]) if parts and parts[0] else 1000
         except ValueError:
             raise CLIError(f"--data {spec!r}: N must be an integer") from None
         difficulty = _difficulty(parts[1]) if len(parts) > 1 else "normal"
-        X, y = make_depth_poses(n, difficulty=difficulty, random_state=seed)
-        return (X, y) + _conventions(spec)
-    if kind == "k2hpd" and rest:
-        from .datasets import load_k2hpd
-
+        data = ArrayDataset(*make_depth_poses(n, difficulty=difficulty, random_state=seed))
+    elif kind == "npy" and rest:
+        data = NpyDataset(rest)
+    elif kind == "k2hpd" and rest:
         if depth_scale is None:
             raise CLIError(
                 f"--data {spec!r}: K2HPD stores depth as 8-bit levels, not metres, and "
                 "publishes no scale; pass --depth-scale METRES_PER_LEVEL (e.g. "
                 f"{4.5 / 255:.4g} if level 255 is 4.5 m) and report it with the results")
         try:
-            X, y = load_k2hpd(rest, split=split, depth_scale=depth_scale)
+            data = K2HPDDataset(rest, split=split, depth_scale=depth_scale)
         except ValueError as exc:
             raise _unit_error(exc) from None
-        return (X, y) + _conventions(spec)
-    if kind == "itop" and rest:
-        from .datasets import load_itop
-
+    elif kind == "itop" and rest:
         try:
-            X, y = load_itop(rest, depth_scale=1.0 if depth_scale is None else depth_scale)
+            data = ITOPDataset(rest, depth_scale=1.0 if depth_scale is None else depth_scale)
         except ValueError as exc:
             raise _unit_error(exc) from None
-        return (X, y) + _conventions(spec)
-    raise CLIError(f"--data {spec!r}: expected {_DATA_HELP}")
+    else:
+        raise CLIError(f"--data {spec!r}: expected {_DATA_HELP}")
+    return (data,) + _conventions(spec)
 
 
 def _add_data_arguments(p):
@@ -256,10 +287,10 @@ def _run_train(args):
     model.check_params()       # before the data are loaded or rendered
     cache = Path(args.cache if args.cache is not None else str(args.out) + ".cache")
     model.set_params(memory=cache)
-    X, y, _, _ = load_data(args.data, split=args.split, seed=args.seed,
+    data, _, _ = load_data(args.data, split=args.split, seed=args.seed,
                            depth_scale=args.depth_scale)
     try:
-        model.fit(X, y)
+        model.fit(data)
     except BaseException:
         if cache.exists():
             print(f"structpose train: the stages trained so far are cached in {cache}; "
@@ -271,7 +302,7 @@ def _run_train(args):
         shutil.rmtree(cache, ignore_errors=True)
     rounds = model.structure_.learner_.rounds_
     gaps = ", ".join(f"{100 * r['relative_gap']:.2f} %" for r in rounds)
-    print(f"trained on {len(X)} images (structured SVM on {len(model.structure_subset_)}; "
+    print(f"trained on {len(data)} images (structured SVM on {len(model.structure_subset_)}; "
           f"duality gap per CCCP round: {gaps}); model written to {args.out}")
 
 
@@ -320,13 +351,22 @@ def _add_evaluate(subparsers):
 def _run_evaluate(args):
     from .metrics import PAPER_THRESHOLDS, pdj_curve, pdj_score
 
+    import numpy as np
+
+    from .datasets.base import PREDICT_CHUNK
+    from .utils.progress import progress
+
     model = load_model(args.model)
-    X, y, skeleton, _ = load_data(args.data, split=args.split, seed=args.seed,
+    data, skeleton, _ = load_data(args.data, split=args.split, seed=args.seed,
                                   depth_scale=args.depth_scale)
-    pred = model.predict(X)
+    # chunk by chunk: each chunk's images give the predictions, its labels the truth
+    chunks = [(model.predict(X), y) for _, X, y in progress(
+        data.chunks(PREDICT_CHUNK), verbose=1, desc="evaluate",
+        total=-(-len(data) // PREDICT_CHUNK))]
+    pred, y = (np.concatenate(parts) for parts in zip(*chunks))
     _, pdj = pdj_curve(y, pred, PAPER_THRESHOLDS, skeleton=skeleton)
     print("  ".join(f"PDJ@{t:.2f}={100 * v:.1f}%" for t, v in zip(PAPER_THRESHOLDS, pdj))
-          + f"  average={100 * pdj.mean():.1f}%  ({len(X)} images)")
+          + f"  average={100 * pdj.mean():.1f}%  ({len(data)} images)")
     for name, v in zip(skeleton.names, pdj_score(y, pred, threshold=0.1, skeleton=skeleton,
                                                   per_joint=True)):
         print(f"  {name:>14}: {100 * v:5.1f}%")
@@ -488,7 +528,7 @@ def build_parser():
     return parser
 
 
-_COMMANDS = [_add_demo, _add_train, _add_evaluate, _add_predict, _add_preview]
+_COMMANDS = [_add_demo, _add_train, _add_evaluate, _add_predict, _add_preview, _add_render]
 
 
 def main(argv=None):

@@ -793,9 +793,12 @@ class StructPose(BaseEstimator):
         joints : ndarray of shape (n_samples, n_parts, 3)
             ``(u, v, depth)``: pixels and metres.
         """
+        from .utils.progress import progress
+
         check_is_fitted(self, "structures_")
-        return np.concatenate([self._predict_chunk(images)
-                               for images in image_chunks(X, self._check_X)])
+        chunks = progress(image_chunks(X, self._check_X), verbose=self.verbose,
+                          desc="StructPose.predict", total=-(-len(X) // PREDICT_CHUNK))
+        return np.concatenate([self._predict_chunk(images) for images in chunks])
 
     def _predict_chunk(self, X):
         proposals = self.proposer_.transform(X)

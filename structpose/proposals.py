@@ -250,7 +250,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         Seeds the split, initialisation, shuffling and augmentation; fits on
         CPU are reproducible for a fixed value.
     verbose : int, default=0
-        Show a progress bar over epochs.
+        Show a progress bar (with ETA) over the training batches of all epochs.
 
     Attributes
     ----------
@@ -383,8 +383,11 @@ class PartProposer(TransformerMixin, BaseEstimator):
             schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, self.n_epochs)
             history = {"train_loss": [], "val_loss": []}
             best, best_state, best_epoch, stale = np.inf, None, 0, 0
-            bar = progress(range(self.n_epochs), verbose=self.verbose, desc="PartProposer")
-            for epoch in bar:
+            # one bar over all batches, so that even a single long epoch shows an ETA
+            batches_per_epoch = -(-len(train_idx) // self.batch_size)
+            bar = progress(total=self.n_epochs * batches_per_epoch, verbose=self.verbose,
+                           desc="PartProposer")
+            for epoch in range(self.n_epochs):
                 network.train()
                 shuffled = train_idx[torch.randperm(len(train_idx), generator=generator).numpy()]
                 batches = [batch for batch in _chunks(shuffled, self.batch_size)
@@ -406,6 +409,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                         nn.utils.clip_grad_norm_(network.parameters(), 1.0)
                     optimizer.step()
                     total += loss.item() * len(images)
+                    bar.update()
                 schedule.step()
                 history["train_loss"].append(total / len(train_idx))
                 network.eval()
@@ -417,7 +421,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                         val += self._loss(network, images.to(device), joints.to(device),
                                           heat_shape).item() * len(images)
                 history["val_loss"].append(val / n_val)
-                bar.set_postfix(train=f"{history['train_loss'][-1]:.4g}",
+                bar.set_postfix(epoch=epoch + 1, train=f"{history['train_loss'][-1]:.4g}",
                                 val=f"{history['val_loss'][-1]:.4g}")
                 if history["val_loss"][-1] < best * (1 - self.tol):
                     best, best_epoch, stale = history["val_loss"][-1], epoch, 0
@@ -431,6 +435,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                     warnings.warn(f"PartProposer stopped after n_epochs={self.n_epochs} with the "
                                   f"validation loss still improving by more than tol={self.tol} "
                                   "in the last epoch; increase n_epochs", ConvergenceWarning)
+            bar.close()
             network.load_state_dict(best_state)
         self.network_ = network.eval()
         self.history_ = history

@@ -106,3 +106,26 @@ def test_a_failed_structured_stage_keeps_the_networks_and_a_rerun_uses_them(
     # the existing model is not overwritten without --force
     assert main(["train", "--out", str(out)] + TINY) == 2
     assert "--force" in capsys.readouterr().err
+
+
+def test_render_then_train_and_evaluate_stream_from_the_folder(tmp_path, capsys):
+    folder = tmp_path / "train"
+    assert main(["render", "--n-samples", "24", "--seed", "0", "--out", str(folder)]) == 0
+    assert "--data npy:" in capsys.readouterr().out
+    # the same images as the in-memory synthetic:24 data, to a millimetre
+    rendered, _, _ = cli.load_data(f"npy:{folder}")
+    X, y = make_depth_poses(24, random_state=0)
+    assert np.abs(rendered.read()[0] - X).max() <= 0.0005 + 1e-6
+    assert main(["render", "--n-samples", "2", "--out", str(folder)]) == 2
+    assert "overwrite" in capsys.readouterr().err
+    out = tmp_path / "m.joblib"
+    argv = ["train", "--out", str(out)] + TINY[2:] + ["--data", f"npy:{folder}"]
+    assert main(argv) == 0
+    assert "trained on 24 images" in capsys.readouterr().out
+    assert main(["evaluate", "--model", str(out), "--data", f"npy:{folder}"]) == 0
+    printed = capsys.readouterr().out
+    model = joblib.load(out)
+    expected = model.score(rendered)
+    assert f"average={100 * expected:.1f}%  (24 images)" in printed
+    with pytest.raises(cli.CLIError, match="millimetres and is read as metres"):
+        cli.load_data(f"npy:{folder}", depth_scale=0.001)

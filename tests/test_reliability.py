@@ -227,7 +227,8 @@ def test_k2hpd_data_needs_a_depth_scale(tmp_path):
     root = write_tiny_k2hpd(tmp_path)
     with pytest.raises(cli.CLIError, match="K2HPD stores depth as 8-bit levels.*--depth-scale"):
         cli.load_data(f"k2hpd:{root}")
-    X, y, skeleton, _ = cli.load_data(f"k2hpd:{root}", depth_scale=0.02)
+    data, skeleton, _ = cli.load_data(f"k2hpd:{root}", depth_scale=0.02)
+    X, y = data.read()
     np.testing.assert_allclose(X, 2.56, rtol=1e-6)
     np.testing.assert_allclose(y[..., 2], 2.56, rtol=1e-6)
     assert skeleton is K2HGD
