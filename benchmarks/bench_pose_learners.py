@@ -11,6 +11,10 @@ and the seconds, and the PDJ on a *validation* set (200 hard images, seed
     python benchmarks/bench_pose_learners.py --sweep "C=0.003" "C=0.03" "max_cccp_iter=2"
     python benchmarks/bench_pose_learners.py --windows 17 23 29            # proposal window sizes
     python benchmarks/bench_pose_learners.py --joint 3.0 2                 # joint training rounds
+    python benchmarks/bench_pose_learners.py --subsets 100 300 1000        # structure__max_samples
+    python benchmarks/bench_pose_learners.py --appearance-subsets 300 1000 # appearance__max_samples
+
+``--memory DIR`` caches the trained networks between runs (``StructPose(memory=)``).
 
 Results and the commands that produced them: ``benchmarks/RESULTS.md``.
 """
@@ -57,13 +61,20 @@ def main():
                         help="proposal window sizes to try (the structured stage refitted on each)")
     parser.add_argument("--joint", nargs=2, type=float, default=None, metavar=("LAMBDA", "ROUNDS"),
                         help="run ROUNDS rounds of joint training at weight LAMBDA instead")
+    parser.add_argument("--subsets", nargs="*", type=int, default=None,
+                        help="structure__max_samples values to try (features of all the "
+                             "training images; networks unchanged)")
+    parser.add_argument("--appearance-subsets", nargs="*", type=int, default=None,
+                        help="appearance__max_samples values to try (the appearance stage "
+                             "refitted on each, then the structured stage)")
+    parser.add_argument("--memory", default=None, help="cache folder of the trained networks")
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     args = parser.parse_args()
     n_train, n_val = (60, 20) if args.quick else (1000, 200)
     X, y = cached_depth_poses(n_train, difficulty="normal", random_state=0)
     X_val, y_val = cached_depth_poses(n_val, difficulty="hard", random_state=12345)
 
-    model = StructPose(random_state=0)
+    model = StructPose(random_state=0, memory=args.memory)
     if args.quick:
         model.set_params(proposer=PartProposer(n_epochs=1),
                          appearance=PartAppearance(n_templates=4, n_epochs=1, n_pairs=1000),
@@ -77,6 +88,10 @@ def main():
     _, fcn = pdj_curve(y_val, model.proposer_.predict(X_val), PAPER_THRESHOLDS)
     print(f"validation FCN arg-max PDJ {np.round(100 * fcn, 1)} average {100 * fcn.mean():.2f}")
 
+    if args.subsets:
+        return subsets(model, X, y, X_val, y_val, args.subsets)
+    if args.appearance_subsets:
+        return appearance_subsets(model, X, y, X_val, y_val, args.appearance_subsets)
     if args.windows:
         return windows(model, X[subset], y[subset], X_val, y_val, args.windows)
     if args.joint:
@@ -117,6 +132,35 @@ def windows(model, X, y, X_val, y_val, sizes):
             structure = clone(model.structure_).fit(features, y)
         print(f"window {window:>3}  {time.perf_counter() - start:6.1f} s  "
               f"{_validation(proposer, model.appearance_, structure, X_val, y_val)}", flush=True)
+
+
+def subsets(model, X, y, X_val, y_val, sizes):
+    """The full model's validation PDJ against the structured stage's training subset size."""
+    features = model.appearance_.transform(model.proposer_.transform(X))
+    for size in sizes:
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            structure = clone(model.structure_).set_params(max_samples=size).fit(features, y)
+        print(f"structure__max_samples {size:>5}  {time.perf_counter() - start:6.1f} s  "
+              f"{_validation(model.proposer_, model.appearance_, structure, X_val, y_val)}",
+              flush=True)
+
+
+def appearance_subsets(model, X, y, X_val, y_val, sizes):
+    """The full model's validation PDJ against the appearance stage's training subset size."""
+    proposals = model.proposer_.transform(X)
+    subset = model.structure_subset_
+    for size in sizes:
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            appearance = clone(model.appearance_).set_params(max_samples=size).fit(proposals, y)
+            structure = clone(model.structure_).fit(appearance.transform(proposals[subset]),
+                                                    y[subset])
+        print(f"appearance__max_samples {size:>5}  {time.perf_counter() - start:6.1f} s  "
+              f"{_validation(model.proposer_, appearance, structure, X_val, y_val)}",
+              flush=True)
 
 
 def joint(model, X, y, X_val, y_val, features, weight, rounds):

@@ -36,6 +36,10 @@ from .utils.validation import check_consistent_samples, check_joints, check_posi
 __all__ = ["extract_patches", "normalize_patches", "box_iou", "MatchNet", "PartAppearance"]
 
 
+_PATCH_BLOCK = 4096
+"""Patches built per block in :meth:`PartAppearance._patches` (about 100 MB of temporaries)."""
+
+
 def extract_patches(depth, image_index, top_left, size):
     """Square depth patches, batched by fancy indexing.
 
@@ -364,10 +368,21 @@ class PartAppearance(TransformerMixin, BaseEstimator):
                              f"works at half resolution), got spacing={proposals.spacing}")
 
     def _patches(self, depth, image_index, centers, reference):
-        """Normalised patches centred on integer pixels ``centers`` (m, 2)."""
-        half = self.patch_size // 2
-        raw = extract_patches(depth, image_index, np.rint(centers) - half, self.patch_size)
-        return normalize_patches(raw, reference)
+        """Normalised patches centred on integer pixels ``centers`` (m, 2), float32.
+
+        Built ``_PATCH_BLOCK`` at a time: the fancy-indexing temporaries take
+        24 bytes per pixel, 20 times the patches themselves.
+        """
+        size = self.patch_size
+        image_index, reference = np.asarray(image_index), np.asarray(reference)
+        top_left = np.rint(centers) - size // 2
+        out = np.empty((len(image_index), size, size), np.float32)
+        for start in range(0, len(out), _PATCH_BLOCK):
+            block = slice(start, start + _PATCH_BLOCK)
+            out[block] = normalize_patches(
+                extract_patches(depth, image_index[block], top_left[block], size),
+                reference[block])
+        return out
 
     def _draw_pairs(self, generator, positive, negative, hard, labels, shape):
         """One epoch of balanced pairs: flat candidate indices -> (sample, part, candidate,
@@ -415,7 +430,11 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         gt = np.rint(y[..., :2])
 
         # Pairs: candidates labelled by IoU with the ground-truth box.
-        iou = box_iou(proposals.positions[..., :2], gt[:, :, None, :], proposals.box_size)
+        iou = np.empty(proposals.shape)
+        for start in range(0, n, CHUNK):        # chunks bound the float64 temporaries
+            chunk = slice(start, start + CHUNK)
+            iou[chunk] = box_iou(proposals.positions[chunk, ..., :2], gt[chunk, :, None, :],
+                                 proposals.box_size)
         positive = np.flatnonzero(iou > self.iou_threshold)
         negative = np.flatnonzero(iou <= self.iou_threshold)
         hard = np.flatnonzero((iou > 0) & (iou <= self.iou_threshold))

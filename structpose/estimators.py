@@ -14,6 +14,7 @@ surface depth at the true joint pixel) that is subtracted from the true
 joints before the latent imputation and added back to predicted depths.
 """
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -711,7 +712,8 @@ class StructPose(BaseEstimator):
         # the appearance stage's images, and the structured stage's among them
         learned = training_subset(len(data), appearance.max_samples, appearance.random_state)
         X_a, y_a = data.read(learned)
-        proposals = proposer.transform(X_a)
+        # no stage learns from the full heat maps: not keeping them saves 0.26 MB per image
+        proposals = copy.copy(proposer).set_params(keep_heatmaps=False).transform(X_a)
         appearance = fit_stage(appearance, proposals, y_a)
         subset = training_subset(len(learned), structure.max_samples, structure.random_state)
         X_s, y_s = X_a[subset], y_a[subset]
