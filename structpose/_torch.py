@@ -11,7 +11,10 @@ Three jobs, each done once here:
   so an estimator trained on CUDA loads on a machine without a GPU;
 * :func:`fold_batch_norm` gives the inference copy of a fitted network;
 * :func:`read_batches` streams batches of a dataset through a
-  :class:`~torch.utils.data.DataLoader` with worker processes.
+  :class:`~torch.utils.data.DataLoader` with worker processes;
+* :class:`Replicas` trains one network on several processes started by
+  ``torchrun`` (:class:`~torch.nn.parallel.DistributedDataParallel`: gloo on
+  CPU, nccl on CUDA), each on its share of every step's batches.
 
 torch is imported only in this module and in the two stage modules, so the
 structured core of structpose does not depend on it.
@@ -19,6 +22,7 @@ structured core of structpose does not depend on it.
 
 import contextlib
 import copy
+import os
 
 import numpy as np
 import torch
@@ -27,7 +31,7 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 __all__ = ["resolve_device", "seeded", "cpu_state", "to_device", "fold_batch_norm",
-           "read_batches"]
+           "read_batches", "Replicas"]
 
 
 def resolve_device(device):
@@ -52,7 +56,10 @@ def resolve_device(device):
         resolved = device
     elif isinstance(device, str):
         if device == "auto":
-            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+            if not torch.cuda.is_available():
+                return torch.device("cpu")
+            # under torchrun each process takes its own GPU
+            return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
         try:
             resolved = torch.device(device)
         except RuntimeError:
@@ -205,3 +212,66 @@ def read_batches(dataset, batches, *, num_workers=0):
     yield from torch.utils.data.DataLoader(
         _BatchReader(dataset), sampler=batches, batch_size=None, num_workers=num_workers,
         collate_fn=_as_is, prefetch_factor=2)
+
+
+class Replicas:
+    """Data-parallel training of one network over the processes of a ``torchrun`` job.
+
+    Outside ``torchrun`` (no ``WORLD_SIZE`` > 1 in the environment and no
+    process group) everything is the identity: one process, every batch.
+    Under ``torchrun --nproc-per-node N`` the process group is started
+    (gloo on CPU, nccl on CUDA) unless the caller started one; every process
+    draws the same batches and the same augmentations from the same seed,
+    and trains on batch ``rank`` of each group of ``N`` consecutive batches
+    (the last incomplete group is dropped, so that all take as many steps);
+    the network is wrapped in
+    :class:`~torch.nn.parallel.DistributedDataParallel`, which averages the
+    gradients, so the replicas take identical steps. Batch-norm running
+    statistics are local to each replica and are made rank 0's by
+    :meth:`sync_buffers`, so the replicas end with identical weights.
+
+    Parameters
+    ----------
+    device : torch.device
+    """
+
+    def __init__(self, device):
+        self.device = device
+        distributed = torch.distributed
+        if (not distributed.is_initialized() and distributed.is_available()
+                and int(os.environ.get("WORLD_SIZE", 1)) > 1):
+            distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        active = distributed.is_available() and distributed.is_initialized()
+        self.rank = distributed.get_rank() if active else 0
+        self.world_size = distributed.get_world_size() if active else 1
+
+    def wrap(self, network):
+        """The module to train: ``network`` itself, or its DDP wrapper."""
+        if self.world_size == 1:
+            return network
+        ids = [self.device.index] if self.device.type == "cuda" else None
+        return nn.parallel.DistributedDataParallel(network, device_ids=ids)
+
+    def steps(self, batches):
+        """Group batches by step: lists of ``world_size`` batches (the remainder dropped)."""
+        n = len(batches) - len(batches) % self.world_size
+        return [batches[i:i + self.world_size] for i in range(0, n, self.world_size)]
+
+    def share(self, items):
+        """This process's share of ``items`` (every ``world_size``-th, from ``rank``)."""
+        return items[self.rank::self.world_size]
+
+    def sum(self, value):
+        """``value`` (a float) summed over the processes."""
+        if self.world_size == 1:
+            return value
+        total = torch.tensor([value], dtype=torch.float64, device=self.device)
+        torch.distributed.all_reduce(total)
+        return float(total.item())
+
+    def sync_buffers(self, network):
+        """Give every replica rank 0's buffers (batch-norm running statistics)."""
+        if self.world_size == 1:
+            return
+        for buffer in network.buffers():
+            torch.distributed.broadcast(buffer.data, 0)

@@ -27,7 +27,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
-from ._torch import cpu_state, fold_batch_norm, resolve_device, seeded, to_device
+from ._torch import Replicas, cpu_state, fold_batch_norm, resolve_device, seeded, to_device
 from .candidates import CHUNK, check_proposals, read_depth
 from .datasets.base import training_subset
 from .utils.progress import progress
@@ -455,27 +455,37 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             templates[part] = kmeans.cluster_centers_.reshape(templates.shape[1:])
 
         device = resolve_device(self.device)
+        replicas = Replicas(device)
         history = {"train_loss": [], "train_accuracy": []}
         with seeded(rng, device) as generator:
             network = MatchNet(self.patch_size, width=self.width).to(device)
+            trained = replicas.wrap(network)
             optimizer = torch.optim.SGD(network.parameters(), lr=self.lr, momentum=self.momentum,
                                         weight_decay=self.weight_decay)
             template_tensor = torch.from_numpy(templates.reshape(-1, 1, *templates.shape[2:]))
-            for _ in progress(range(self.n_epochs), verbose=self.verbose, desc="PartAppearance"):
+            for _ in progress(range(self.n_epochs), verbose=self.verbose if replicas.rank == 0
+                              else 0, desc="PartAppearance"):
                 network.train()
                 sample, part, cand, template, target = self._draw_pairs(
                     generator, positive, negative, hard, labels, (n, k, n_candidates))
-                patches = self._patches(depth, sample, proposals.positions[sample, part, cand, :2],
-                                        proposals.peaks[sample, part, 2])
                 order = torch.randperm(len(target), generator=generator).numpy()
-                total, correct = 0.0, 0
-                for start in range(0, len(order), self.batch_size):
-                    batch = order[start:start + self.batch_size]
-                    candidate = torch.from_numpy(patches[batch, None]).to(device)
+                # each replica trains on its batch of every step and builds only its patches
+                batches = [step[replicas.rank] for step in replicas.steps(
+                    [order[s:s + self.batch_size] for s in range(0, len(order), self.batch_size)])]
+                mine = np.concatenate(batches)
+                at = (sample[mine], part[mine])
+                patches = self._patches(depth, sample[mine],
+                                        proposals.positions[at + (cand[mine],)][:, :2],
+                                        proposals.peaks[at][:, 2])
+                total, correct, start = 0.0, 0, 0
+                for batch in batches:
+                    rows = slice(start, start + len(batch))
+                    start += len(batch)
+                    candidate = torch.from_numpy(patches[rows, None]).to(device)
                     paired = template_tensor[part[batch] * self.n_templates
                                              + template[batch]].to(device)
                     labels_t = torch.from_numpy(target[batch]).to(device)
-                    logits = network(candidate, paired)
+                    logits = trained(candidate, paired)
                     loss = F.cross_entropy(logits, labels_t)
                     optimizer.zero_grad()
                     loss.backward()
@@ -483,8 +493,10 @@ class PartAppearance(TransformerMixin, BaseEstimator):
                     optimizer.step()
                     total += loss.item() * len(batch)
                     correct += int((logits.argmax(1) == labels_t).sum())
-                history["train_loss"].append(total / len(order))
-                history["train_accuracy"].append(correct / len(order))
+                replicas.sync_buffers(network)
+                seen = replicas.sum(len(mine))
+                history["train_loss"].append(replicas.sum(total) / seen)
+                history["train_accuracy"].append(replicas.sum(correct) / seen)
         self.network_ = network.eval()
         self.templates_ = templates
         self.template_labels_ = labels

@@ -203,7 +203,9 @@ def _add_train(subparsers):
                     "StructPose's defaults, overriding only what is given here, and save the "
                     "fitted estimator. Every parameter is checked before the data are loaded; "
                     "the trained networks are cached as soon as they exist, so a failure in a "
-                    "later stage loses no training: rerun the same command.")
+                    "later stage loses no training: rerun the same command. Under "
+                    "`torchrun --nproc-per-node N -m structpose train ...` the networks train "
+                    "as N replicas, nothing is cached and only rank 0 writes --out.")
     _add_data_arguments(p)
     p.add_argument("--out", required=True, help="output model file, e.g. model.joblib")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
@@ -274,6 +276,7 @@ def train_estimator(args, skeleton, camera):
 
 
 def _run_train(args):
+    import os
     import shutil
     from pathlib import Path
 
@@ -281,24 +284,33 @@ def _run_train(args):
 
     from .utils.io import atomic_write
 
+    # Under torchrun every process trains the networks' replicas, rank 0 alone
+    # writes, and nothing is cached (a replica loading a cache would stall the rest).
+    replicated = int(os.environ.get("WORLD_SIZE", 1)) > 1
+    writer = int(os.environ.get("RANK", 0)) == 0
     _check_output_paths({"--out": args.out}, {}, force=args.force)
     skeleton, camera = _conventions(args.data)
     model = train_estimator(args, skeleton, camera)
     model.check_params()       # before the data are loaded or rendered
     cache = Path(args.cache if args.cache is not None else str(args.out) + ".cache")
-    model.set_params(memory=cache)
+    if replicated and args.cache is not None:
+        raise CLIError("--cache cannot be used under torchrun: the replicas must all train "
+                       "the same stages")
+    model.set_params(memory=None if replicated else cache)
     data, _, _ = load_data(args.data, split=args.split, seed=args.seed,
                            depth_scale=args.depth_scale)
     try:
         model.fit(data)
     except BaseException:
-        if cache.exists():
+        if cache.exists() and not replicated:
             print(f"structpose train: the stages trained so far are cached in {cache}; "
                   "rerun the same command to continue from them", file=sys.stderr)
         raise
     model.set_params(memory=None)
+    if not writer:
+        return
     atomic_write(args.out, lambda tmp: joblib.dump(model, tmp))
-    if args.cache is None:
+    if args.cache is None and not replicated:
         shutil.rmtree(cache, ignore_errors=True)
     rounds = model.structure_.learner_.rounds_
     gaps = ", ".join(f"{100 * r['relative_gap']:.2f} %" for r in rounds)

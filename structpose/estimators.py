@@ -15,6 +15,7 @@ joints before the latent imputation and added back to predicted depths.
 """
 
 import copy
+import os
 from pathlib import Path
 
 import numpy as np
@@ -657,6 +658,10 @@ class StructPose(BaseEstimator):
                 and not hasattr(self.memory, "cache"):
             raise TypeError(f"memory must be a folder path or a joblib.Memory, got "
                             f"{type(self.memory).__name__}")
+        if self.memory is not None and int(os.environ.get("WORLD_SIZE", 1)) > 1:
+            # a replica that loads a cached network would leave the others waiting
+            raise ValueError("memory= cannot be used under torchrun (WORLD_SIZE > 1): the "
+                             "replicas must all train the same stages; set memory=None")
         proposer, appearance, structure = self._stages()
         proposer._check_params()
         appearance._check_params()

@@ -24,7 +24,8 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
-from ._torch import cpu_state, fold_batch_norm, read_batches, resolve_device, seeded, to_device
+from ._torch import (Replicas, cpu_state, fold_batch_norm, read_batches, resolve_device, seeded,
+                     to_device)
 from .candidates import (CHUNK, Proposals, grid_offsets, image_median, person_depth, read_depth,
                          subgrid_offsets)
 from .datasets.base import DepthDataset, as_dataset, image_chunks
@@ -272,6 +273,13 @@ class PartProposer(TransformerMixin, BaseEstimator):
     Joints outside the image are clipped to its border when building the
     training targets. Training cost and accuracy per setting are in
     ``benchmarks/RESULTS.md``.
+
+    Under ``torchrun --nproc-per-node N`` the network trains as ``N``
+    replicas (:class:`~structpose._torch.Replicas`: DistributedDataParallel,
+    gloo on CPU, nccl on CUDA, where ``device="auto"`` takes the process's
+    ``LOCAL_RANK`` GPU): each step takes ``N`` consecutive batches, one per
+    process, and averages their gradients, so an epoch takes ``1/N`` of the
+    steps; every replica ends with the same weights and history.
     """
 
     def __init__(self, skeleton=K2HGD, *, n_epochs=20, solver="adam", lr=None, momentum=0.9,
@@ -376,31 +384,41 @@ class PartProposer(TransformerMixin, BaseEstimator):
         device = resolve_device(self.device)
         perm = torch.as_tensor(np.array(self.skeleton.flip_permutation))
 
+        replicas = Replicas(device)
+        if -(-len(train_idx) // self.batch_size) < replicas.world_size:
+            raise ValueError(f"{len(train_idx)} training images make fewer batches of "
+                             f"batch_size={self.batch_size} than the {replicas.world_size} "
+                             "processes of this torchrun job")
         with seeded(rng, device) as generator:
             network = HeatmapFCN(self.skeleton.n_joints, width=self.width).to(device)
+            trained = replicas.wrap(network)
             heat_shape = network.heatmap_shape((height, width))
             optimizer = self._optimizer(network)
             schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, self.n_epochs)
             history = {"train_loss": [], "val_loss": []}
             best, best_state, best_epoch, stale = np.inf, None, 0, 0
-            # one bar over all batches, so that even a single long epoch shows an ETA
-            batches_per_epoch = -(-len(train_idx) // self.batch_size)
-            bar = progress(total=self.n_epochs * batches_per_epoch, verbose=self.verbose,
-                           desc="PartProposer")
+            # one bar over all steps, so that even a single long epoch shows an ETA
+            steps_per_epoch = -(-len(train_idx) // self.batch_size) // replicas.world_size
+            bar = progress(total=self.n_epochs * steps_per_epoch,
+                           verbose=self.verbose if replicas.rank == 0 else 0, desc="PartProposer")
             for epoch in range(self.n_epochs):
                 network.train()
                 shuffled = train_idx[torch.randperm(len(train_idx), generator=generator).numpy()]
-                batches = [batch for batch in _chunks(shuffled, self.batch_size)
-                           # batch norm cannot train on one value per channel
-                           if len(batch) > 1 or _lowest_resolution((height, width)) != (1, 1)]
+                steps = replicas.steps(
+                    [batch for batch in _chunks(shuffled, self.batch_size)
+                     # batch norm cannot train on one value per channel
+                     if len(batch) > 1 or _lowest_resolution((height, width)) != (1, 1)])
+                mine = [step[replicas.rank] for step in steps]
                 total = 0.0
-                for batch in read_batches(data, batches, num_workers=self.num_workers):
+                for step, batch in zip(steps, read_batches(data, mine,
+                                                           num_workers=self.num_workers)):
                     images, joints = tensors(*batch)
-                    flip = torch.rand(len(images), generator=generator) < 0.5
-                    shift = torch.randint(-self.max_shift, self.max_shift + 1, (len(images), 2),
-                                          generator=generator)
-                    images, moved = augment(images, joints, flip, shift, perm)
-                    loss = self._loss(network, images.to(device), moved.to(device), heat_shape)
+                    # every replica draws every batch's augmentation: the generators stay equal
+                    draws = [(torch.rand(len(b), generator=generator) < 0.5,
+                              torch.randint(-self.max_shift, self.max_shift + 1, (len(b), 2),
+                                            generator=generator)) for b in step]
+                    images, moved = augment(images, joints, *draws[replicas.rank], perm)
+                    loss = self._loss(trained, images.to(device), moved.to(device), heat_shape)
                     optimizer.zero_grad()
                     loss.backward()
                     if self.solver == "sgd":
@@ -411,16 +429,18 @@ class PartProposer(TransformerMixin, BaseEstimator):
                     total += loss.item() * len(images)
                     bar.update()
                 schedule.step()
-                history["train_loss"].append(total / len(train_idx))
+                replicas.sync_buffers(network)
+                history["train_loss"].append(
+                    replicas.sum(total) / sum(len(b) for step in steps for b in step))
                 network.eval()
                 with torch.no_grad():
                     val = 0.0
-                    for batch in read_batches(data, list(_chunks(val_idx, CHUNK)),
+                    for batch in read_batches(data, replicas.share(list(_chunks(val_idx, CHUNK))),
                                               num_workers=self.num_workers):
                         images, joints = tensors(*batch)
                         val += self._loss(network, images.to(device), joints.to(device),
                                           heat_shape).item() * len(images)
-                history["val_loss"].append(val / n_val)
+                history["val_loss"].append(replicas.sum(val) / n_val)
                 bar.set_postfix(epoch=epoch + 1, train=f"{history['train_loss'][-1]:.4g}",
                                 val=f"{history['val_loss'][-1]:.4g}")
                 if history["val_loss"][-1] < best * (1 - self.tol):
