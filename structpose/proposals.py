@@ -243,8 +243,10 @@ class PartProposer(TransformerMixin, BaseEstimator):
     num_workers : int, default=0
         Processes that read training batches ahead when ``X`` is a
         :class:`~structpose.datasets.DepthDataset` (a torch ``DataLoader``);
-        0 reads in the training process, which is as fast for arrays in
-        memory. The batches and results do not depend on it.
+        0 reads in the training process: an ``NpyDataset`` batch reads in
+        milliseconds, about 1 % of a training step on CPU, so workers pay off
+        for slow formats (PNG decoding) or fast GPUs. The batches and results
+        do not depend on it.
     device : str or torch.device, default="auto"
         ``"auto"`` uses CUDA when available.
     random_state : int, RandomState instance or None, default=None
