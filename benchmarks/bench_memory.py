@@ -11,7 +11,7 @@ synthetic images (rendered once with ``render_dataset`` into
 
 Each fit then predicts a held-out hard set (``--n-test`` images, streamed from
 its own folder) and the script prints the peak resident memory of the process
-(``ru_maxrss``; every configuration runs in a fresh process), the time of
+(``VmHWM``; every configuration runs in a fresh process), the time of
 each stage and the prediction throughput, with the ratio of the streaming
 peak to the in-memory peak measured in the same run. The predictions of the
 two paths are compared (they must be identical).
@@ -52,6 +52,25 @@ def _timed(cls, name, times):
             times[key] = times.get(key, 0.0) + time.perf_counter() - start
 
     setattr(cls, name, wrapper)
+
+
+def _high_water_mark():
+    """Peak resident memory of this process, GiB.
+
+    ``VmHWM`` from ``/proc/self/status``: the high-water mark of this
+    process's own address space. ``ru_maxrss`` is not used because Linux
+    carries it over an ``exec`` from the parent's address space, so a worker
+    started by a parent that rendered a large dataset would report the
+    parent's peak.
+    """
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 2 ** 20           # KiB -> GiB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
 
 
 def worker(args):
@@ -97,7 +116,7 @@ def worker(args):
     pdj = pdj_curve(y_test, pred, PAPER_THRESHOLDS)[1]
     if args.save_predictions:
         np.save(args.save_predictions, pred)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20     # KiB -> GiB
+    peak = _high_water_mark()
     print(json.dumps({"n": args.n, "path": args.path, "peak_gib": peak, "read_s": read,
                       "fit_s": fit, "stages_s": fit_stages, "predict_s": predict,
                       "predict_images_per_s": len(test) / predict,

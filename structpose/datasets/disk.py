@@ -106,6 +106,24 @@ def _to_millimetres(X):
     return mm.astype(np.uint16)
 
 
+def _write_npy(path, shape, chunks):
+    """A uint16 ``.npy`` file of ``shape`` from consecutive chunks along axis 0.
+
+    Written with plain file writes, not through a memory map, so that the
+    pages written are not counted in the writer's resident memory.
+    """
+    header = {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint16)),
+              "fortran_order": False, "shape": tuple(shape)}
+    written = 0
+    with open(path, "wb") as f:
+        np.lib.format.write_array_header_2_0(f, header)
+        for chunk in chunks:
+            f.write(np.ascontiguousarray(chunk, dtype=np.uint16).tobytes())
+            written += len(chunk)
+    if written != shape[0]:
+        raise ValueError(f"{path}: wrote {written} images of the {shape[0]} announced")
+
+
 def _open_folder(folder, overwrite):
     folder = Path(folder).expanduser()
     if folder.exists() and not folder.is_dir():
@@ -136,13 +154,8 @@ def save_dataset(folder, X, y, *, overwrite=False):
     data = as_dataset(X, y)
     folder = _open_folder(folder, overwrite)
 
-    def write_depth(tmp):
-        depth = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint16, shape=data.shape)
-        for start, X_chunk, _ in data.chunks(1000):
-            depth[start:start + len(X_chunk)] = _to_millimetres(X_chunk)
-        depth.flush()
-
-    atomic_write(folder / "depth.npy", write_depth)
+    chunks = (_to_millimetres(X_chunk) for _, X_chunk, _ in data.chunks(1000))
+    atomic_write(folder / "depth.npy", lambda tmp: _write_npy(tmp, data.shape, chunks))
     atomic_write(folder / "joints.npy", lambda tmp: np.save(tmp, data.y))
     return NpyDataset(folder)
 
@@ -154,8 +167,8 @@ def render_dataset(folder, n_samples, *, image_shape=(212, 256), camera=None,
 
     The images are those of ``make_depth_poses(n_samples, ...)`` with the same
     arguments (sample ``i`` is the same whatever ``n_samples`` and
-    ``chunk_size``), rendered ``chunk_size`` at a time into a memory-mapped
-    file, so memory stays bounded by one chunk whatever ``n_samples``. The
+    ``chunk_size``), rendered and written ``chunk_size`` at a time, so memory
+    stays bounded by one chunk whatever ``n_samples``. The
     files appear under their final names only when every chunk is written.
 
     Parameters
@@ -184,19 +197,17 @@ def render_dataset(folder, n_samples, *, image_shape=(212, 256), camera=None,
     seeds = sample_seeds(n_samples, random_state)
     joints = np.empty((n_samples, K2HGD.n_joints, 3))
 
-    def write_depth(tmp):
-        depth = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint16,
-                                          shape=(n_samples, camera.height, camera.width))
+    def chunks():
         bar = progress(total=n_samples, verbose=verbose, desc="render_dataset")
         for start in range(0, n_samples, chunk_size):
             stop = min(start + chunk_size, n_samples)
             X, joints[start:stop] = render_samples(seeds[start:stop], camera, level,
                                                    n_jobs=n_jobs)
-            depth[start:stop] = _to_millimetres(X)
+            yield _to_millimetres(X)
             bar.update(stop - start)
         bar.close()
-        depth.flush()
 
-    atomic_write(folder / "depth.npy", write_depth)
+    atomic_write(folder / "depth.npy",
+                 lambda tmp: _write_npy(tmp, (n_samples, camera.height, camera.width), chunks()))
     atomic_write(folder / "joints.npy", lambda tmp: np.save(tmp, joints))
     return NpyDataset(folder)
