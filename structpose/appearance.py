@@ -540,7 +540,8 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             template_emb = embed(self.templates_.reshape(k * n_templates,
                                                          *self.templates_.shape[2:]))
             template_emb = template_emb.reshape(k, n_templates, -1)
-            for start in range(0, n, CHUNK):
+            for start in progress(range(0, n, CHUNK), verbose=self.verbose,
+                                  desc="PartAppearance.transform"):
                 stop = min(start + CHUNK, n)
                 images = np.repeat(np.arange(start, stop), k)
                 origin = proposals.grid_origin[start:stop].reshape(-1, 2)

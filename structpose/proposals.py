@@ -587,7 +587,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
         peaks = np.empty((n, k, 3))
         kept = [] if self.keep_heatmaps else None
         start = 0
-        for maps in self._heatmap_chunks(X):
+        for maps in progress(self._heatmap_chunks(X), verbose=self.verbose,
+                             desc="PartProposer.transform", total=-(-n // CHUNK)):
             stop = start + len(maps)
             depth = X[start:stop]
             peak_uv = self._peaks(maps)
