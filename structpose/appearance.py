@@ -237,7 +237,7 @@ class MatchNet(nn.Module):
             hidden = F.relu(hidden_c[..., :, None, :] + hidden_t[..., None, :, :])
             return torch.sigmoid(hidden @ weight + bias)
         lead = torch.broadcast_shapes(hidden_c.shape[:-2], hidden_t.shape[:-2])
-        m, n_templates, n_hidden = hidden_c.shape[-2], hidden_t.shape[-2], hidden_c.shape[-1]
+        m, n_templates = hidden_c.shape[-2], hidden_t.shape[-2]
         as_groups = [np.ascontiguousarray(h.expand(*lead, *h.shape[-2:]).reshape(-1, *h.shape[-2:])
                                           .numpy(), dtype=np.float32)
                      for h in (hidden_c, hidden_t)]

@@ -135,8 +135,9 @@ class PictorialStructureSVM(BaseEstimator):
     max_samples : int or None, default=300
         The structured SVM (a few hundred weights) learns from at most this
         many images, drawn without replacement by ``random_state``; its cost
-        grows linearly with them while its accuracy stops improving. None:
-        all images.
+        grows linearly with them while its accuracy stops improving (100,
+        300 and 1,000 were measured on the validation set: 300 was best,
+        ``benchmarks/RESULTS.md``). None: all images.
     inference : {"auto", "matrix", "grid"}, default="auto"
         DP message method (see :func:`~structpose.inference.tree_max_sum`).
     refine : bool, default=True
@@ -724,7 +725,7 @@ class StructPose(BaseEstimator):
         X_s, y_s = X_a[subset], y_a[subset]
         proposals = proposals[subset]
         del X_a, y_a
-        structures = []
+        structures, features = [], None
         for _ in range(self.n_rounds):
             if structures:
                 proposals = proposer.transform(X_s, centres=structures[-1].predict(features))
@@ -808,7 +809,7 @@ class StructPose(BaseEstimator):
         return np.concatenate([self._predict_chunk(images) for images in chunks])
 
     def _predict_chunk(self, X):
-        proposals = self.proposer_.transform(X)
+        proposals, joints = self.proposer_.transform(X), None
         for r, structure in enumerate(self.structures_):
             if r:
                 proposals = self.proposer_.transform(X, centres=joints)

@@ -135,7 +135,7 @@ class _CuttingPlaneSSVM(BaseSSVM):
         # the cache holds (dpsi, loss); the all-zero entry is y_hat = y itself
         cache_dpsi = np.zeros((n, cache_size + 1, d))
         cache_loss = np.zeros((n, cache_size + 1))
-        cache_next, last_primal, converged = 0, np.inf, False
+        cache_next, last_primal, last_gap, converged = 0, np.inf, np.inf, False
         # The primal is not monotone along the QP solutions: return the
         # evaluated point with the lowest primal objective, not the last one.
         best_primal, w_best = np.inf, w
