@@ -22,11 +22,16 @@ def _add_preview(subparsers):
         "preview", help="render synthetic depth samples with their skeletons to a PNG",
         description="Render a grid of synthetic depth images with the true skeletons drawn.")
     p.add_argument("--n-samples", type=int, default=12, help="number of images (default 12)")
+    _add_rendering_arguments(p)
+    p.add_argument("--out", default="samples.png", help="output PNG path (default samples.png)")
+    p.set_defaults(run=_run_preview)
+
+
+def _add_rendering_arguments(p):
+    """``--difficulty`` and ``--seed`` of the commands that render synthetic images."""
     p.add_argument("--difficulty", default="normal",
                    help="easy | normal | hard, or a number in [0, 1] (default normal)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--out", default="samples.png", help="output PNG path (default samples.png)")
-    p.set_defaults(run=_run_preview)
 
 
 def _difficulty(value):
@@ -54,9 +59,7 @@ def _add_render(subparsers):
                     "(depth.npy: uint16 millimetres, joints.npy), chunk by chunk, so any "
                     "size fits in memory; train on it with --data npy:FOLDER.")
     p.add_argument("--n-samples", type=int, required=True, help="number of images")
-    p.add_argument("--difficulty", default="normal",
-                   help="easy | normal | hard, or a number in [0, 1] (default normal)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    _add_rendering_arguments(p)
     p.add_argument("--out", required=True, help="dataset folder")
     p.add_argument("--force", action="store_true", help="replace an existing dataset there")
     p.add_argument("--n-jobs", type=int, default=None, help="rendering processes")
