@@ -11,6 +11,11 @@ MODEL_UNIT = 0.1
 """Metres per unit of the structured model's coordinate frame (decimetres)."""
 
 
+_MIN_FOCAL = 1e-3
+"""Smallest focal length accepted, pixels (depth cameras have hundreds): far smaller ones,
+subnormal ones included, made back-projection overflow."""
+
+
 @dataclass(frozen=True)
 class DepthCamera:
     """A pinhole depth camera with the image y axis pointing down.
@@ -22,7 +27,8 @@ class DepthCamera:
     Parameters
     ----------
     fx, fy : float
-        Focal lengths in pixels.
+        Focal lengths in pixels, at least 1e-3 (depth cameras have hundreds;
+        below that, back-projecting metres overflows floating point).
     cx, cy : float
         Principal point in pixels.
     width, height : int
@@ -43,8 +49,9 @@ class DepthCamera:
                 raise TypeError(f"{field} must be a number (pixels), got {value!r}")
             if not np.isfinite(value):
                 raise ValueError(f"{field} must be finite, got {value}")
-            if field in ("fx", "fy") and not value > 0:
-                raise ValueError(f"{field} must be positive, got {value}")
+            if field in ("fx", "fy") and not value >= _MIN_FOCAL:
+                raise ValueError(f"{field} must be a focal length of at least {_MIN_FOCAL} "
+                                 f"pixels, got {value}")
         for field in ("width", "height"):
             value = getattr(self, field)
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):

@@ -28,8 +28,11 @@ def test_bad_input():
         KINECT_V2.to_world(np.zeros((4, 2)))
     with pytest.raises(ValueError, match="in front of the camera"):
         KINECT_V2.to_image([0.0, 0.0, -1.0])
-    with pytest.raises(ValueError, match="fx must be positive"):
+    with pytest.raises(ValueError, match="fx must be a focal length of at least 0.001 pixels"):
         DepthCamera(0, 1, 0, 0, 10, 10)
+    with pytest.raises(ValueError, match="fy must be a focal length"):
+        DepthCamera(1, 2.2e-309, 0, 0, 10, 10)        # subnormal: to_world overflowed
+    assert DepthCamera(1e-3, 1e-3, 0, 0, 10, 10).fx == 1e-3
     with pytest.raises(ValueError, match="width"):
         DepthCamera(1, 1, 0, 0, 10.5, 10)
 

@@ -13,7 +13,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from structpose import cli
@@ -256,6 +256,8 @@ values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-
 
 @settings(max_examples=200, deadline=None)
 @given(fx=values, fy=values, cx=values, cy=values, width=values, height=values)
+# found by this test: a subnormal focal length overflowed to_world
+@example(fx=1.0, fy=2.225073858507203e-309, cx=0.0, cy=0.0, width=1.0, height=1.0)
 def test_depth_camera(fx, fy, cx, cy, width, height):
     try:
         cam = DepthCamera(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
