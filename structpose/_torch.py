@@ -30,6 +30,8 @@ from sklearn.utils import check_random_state
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from .utils.launch import torchrun_rank
+
 __all__ = ["resolve_device", "seeded", "cpu_state", "to_device", "fold_batch_norm",
            "read_batches", "Replicas"]
 
@@ -239,7 +241,7 @@ class Replicas:
         self.device = device
         distributed = torch.distributed
         if (not distributed.is_initialized() and distributed.is_available()
-                and int(os.environ.get("WORLD_SIZE", 1)) > 1):
+                and torchrun_rank()[1] > 1):
             distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
         active = distributed.is_available() and distributed.is_initialized()
         self.rank = distributed.get_rank() if active else 0

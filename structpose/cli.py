@@ -279,18 +279,18 @@ def train_estimator(args, skeleton, camera):
 
 
 def _run_train(args):
-    import os
     import shutil
     from pathlib import Path
 
     import joblib
 
     from .utils.io import atomic_write
+    from .utils.launch import torchrun_rank
 
     # Under torchrun every process trains the networks' replicas, rank 0 alone
     # writes, and nothing is cached (a replica loading a cache would stall the rest).
-    replicated = int(os.environ.get("WORLD_SIZE", 1)) > 1
-    writer = int(os.environ.get("RANK", 0)) == 0
+    rank, world_size = torchrun_rank()
+    replicated, writer = world_size > 1, rank == 0
     _check_output_paths({"--out": args.out}, {}, force=args.force)
     skeleton, camera = _conventions(args.data)
     model = train_estimator(args, skeleton, camera)
@@ -364,21 +364,13 @@ def _add_evaluate(subparsers):
 
 
 def _run_evaluate(args):
+    from .datasets.base import predict_labelled
     from .metrics import PAPER_THRESHOLDS, pdj_curve, pdj_score
-
-    import numpy as np
-
-    from .datasets.base import PREDICT_CHUNK
-    from .utils.progress import progress
 
     model = load_model(args.model)
     data, skeleton, _ = load_data(args.data, split=args.split, seed=args.seed,
                                   depth_scale=args.depth_scale)
-    # chunk by chunk: each chunk's images give the predictions, its labels the truth
-    chunks = [(model.predict(X), y) for _, X, y in progress(
-        data.chunks(PREDICT_CHUNK), verbose=1, desc="evaluate",
-        total=-(-len(data) // PREDICT_CHUNK))]
-    pred, y = (np.concatenate(parts) for parts in zip(*chunks))
+    pred, y = predict_labelled(model.predict, data, verbose=1, desc="evaluate")
     _, pdj = pdj_curve(y, pred, PAPER_THRESHOLDS, skeleton=skeleton)
     print("  ".join(f"PDJ@{t:.2f}={100 * v:.1f}%" for t, v in zip(PAPER_THRESHOLDS, pdj))
           + f"  average={100 * pdj.mean():.1f}%  ({len(data)} images)")

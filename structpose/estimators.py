@@ -15,7 +15,6 @@ joints before the latent imputation and added back to predicted depths.
 """
 
 import copy
-import os
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +25,7 @@ from sklearn.utils.validation import check_is_fitted
 from .camera import KINECT_V2_HALF, MODEL_UNIT, DepthCamera
 from .candidates import check_proposals, read_depth, subgrid_offsets
 from .datasets.base import (PREDICT_CHUNK, DepthDataset, as_dataset, image_chunks,
-                            training_subset)
+                            predict_labelled, training_subset)
 from .inference import dense_max_sum
 from .learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
                        SubgradientSSVM)
@@ -35,6 +34,7 @@ from .learners.latent import LatentSSVM
 from .metrics import PAPER_THRESHOLDS, average_pdj_score
 from .models import PictorialStructure
 from .skeleton import K2HGD, Skeleton
+from .utils.launch import torchrun_rank
 from .utils.validation import (check_bool, check_choice, check_consistent_samples,
                                check_depth_images, check_joints, check_joints_against_images,
                                check_positive)
@@ -659,7 +659,7 @@ class StructPose(BaseEstimator):
                 and not hasattr(self.memory, "cache"):
             raise TypeError(f"memory must be a folder path or a joblib.Memory, got "
                             f"{type(self.memory).__name__}")
-        if self.memory is not None and int(os.environ.get("WORLD_SIZE", 1)) > 1:
+        if self.memory is not None and torchrun_rank()[1] > 1:
             # a replica that loads a cached network would leave the others waiting
             raise ValueError("memory= cannot be used under torchrun (WORLD_SIZE > 1): the "
                              "replicas must all train the same stages; set memory=None")
@@ -825,10 +825,8 @@ class StructPose(BaseEstimator):
         if isinstance(X, DepthDataset):
             if y is not None:
                 raise ValueError("y must be None when X is a dataset (it carries its joints)")
-            # one pass: each chunk's images give the predictions, its labels the truth
-            chunks = [(self._predict_chunk(self._check_X(images)), joints)
-                      for _, images, joints in X.chunks(PREDICT_CHUNK)]
-            pred, y = (np.concatenate(parts) for parts in zip(*chunks))
+            pred, y = predict_labelled(lambda images: self._predict_chunk(self._check_X(images)),
+                                       X, verbose=self.verbose, desc="StructPose.score")
         else:
             pred = self.predict(X)
         return average_pdj_score(y, pred, thresholds=PAPER_THRESHOLDS,

@@ -387,7 +387,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
         perm = torch.as_tensor(np.array(self.skeleton.flip_permutation))
 
         replicas = Replicas(device)
-        if -(-len(train_idx) // self.batch_size) < replicas.world_size:
+        n_batches = -(-len(train_idx) // self.batch_size)
+        if n_batches < replicas.world_size:
             raise ValueError(f"{len(train_idx)} training images make fewer batches of "
                              f"batch_size={self.batch_size} than the {replicas.world_size} "
                              "processes of this torchrun job")
@@ -400,8 +401,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
             history = {"train_loss": [], "val_loss": []}
             best, best_state, best_epoch, stale = np.inf, None, 0, 0
             # one bar over all steps, so that even a single long epoch shows an ETA
-            steps_per_epoch = -(-len(train_idx) // self.batch_size) // replicas.world_size
-            bar = progress(total=self.n_epochs * steps_per_epoch,
+            bar = progress(total=self.n_epochs * (n_batches // replicas.world_size),
                            verbose=self.verbose if replicas.rank == 0 else 0, desc="PartProposer")
             for epoch in range(self.n_epochs):
                 network.train()

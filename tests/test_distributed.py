@@ -59,3 +59,14 @@ def test_a_network_cache_is_refused_under_torchrun(monkeypatch, tmp_path):
     StructPose().check_params()                 # without a cache it is fine
     assert main(["train", "--out", str(tmp_path / "m.joblib"), "--cache",
                  str(tmp_path / "c")]) == 2
+
+
+def test_torchrun_rank_reads_the_launchers_environment(monkeypatch):
+    from structpose.utils.launch import torchrun_rank
+
+    monkeypatch.delenv("RANK", raising=False)
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert torchrun_rank() == (0, 1)
+    monkeypatch.setenv("RANK", "3")
+    monkeypatch.setenv("WORLD_SIZE", "4")
+    assert torchrun_rank() == (3, 4)

@@ -11,7 +11,8 @@ from sklearn.exceptions import ConvergenceWarning
 from structpose.appearance import PartAppearance
 from structpose.datasets import (ArrayDataset, DepthDataset, NpyDataset, make_depth_poses,
                                  render_dataset, save_dataset)
-from structpose.datasets.base import PREDICT_CHUNK, as_dataset, training_subset
+from structpose.datasets.base import (PREDICT_CHUNK, as_dataset, predict_labelled,
+                                     training_subset)
 from structpose.estimators import PictorialStructureSVM, StructPose
 from structpose.proposals import PartProposer
 
@@ -207,3 +208,17 @@ def test_appearance_max_samples(data):
     assert fitted.n_training_samples_ == 10 and fitted.template_labels_.shape == (10, 19)
     with pytest.raises(ValueError, match="max_samples=1 must be at least n_templates=2"):
         PartAppearance(n_templates=2, max_samples=1).fit(proposals, y)
+
+
+def test_predict_labelled_pairs_each_chunks_predictions_with_its_joints(stored):
+    X, y = stored.read()
+    sizes = []
+
+    def predict(images):
+        sizes.append(len(images))
+        return np.repeat(images.sum(axis=(1, 2))[:, None, None], 3, axis=2)
+
+    pred, truth = predict_labelled(predict, stored[::-1], size=10)
+    assert sizes == [10, 10, 4]
+    np.testing.assert_array_equal(truth, y[::-1])
+    np.testing.assert_allclose(pred[:, 0, 0], X[::-1].sum(axis=(1, 2)), rtol=1e-6)

@@ -24,11 +24,12 @@ import numbers
 import numpy as np
 from sklearn.utils import check_random_state
 
+from ..utils.progress import progress
 from ..utils.validation import (check_consistent_samples, check_depth_images, check_joints,
                                 check_joints_against_images, check_positive)
 
-__all__ = ["DepthDataset", "ArrayDataset", "as_dataset", "image_chunks", "training_subset",
-           "PREDICT_CHUNK"]
+__all__ = ["DepthDataset", "ArrayDataset", "as_dataset", "image_chunks", "predict_labelled",
+           "training_subset", "PREDICT_CHUNK"]
 
 PREDICT_CHUNK = 256
 """Images per chunk of chunked prediction: bounds the candidates and features held
@@ -249,6 +250,34 @@ def image_chunks(X, check, size=PREDICT_CHUNK):
     X = check(X)
     for start in range(0, len(X), size):
         yield X[start:start + size]
+
+
+def predict_labelled(predict, dataset, *, size=PREDICT_CHUNK, verbose=0, desc=None):
+    """Predictions and true joints of a dataset, in one pass over its chunks.
+
+    Parameters
+    ----------
+    predict : callable
+        ``predict(X) -> joints`` for a chunk of images ``(m, height, width)``.
+    dataset : DepthDataset
+    size : int, default=PREDICT_CHUNK
+        Images per chunk.
+    verbose : int, default=0
+        Progress bar (with ETA) over the chunks.
+    desc : str, default=None
+        The bar's label.
+
+    Returns
+    -------
+    pred : ndarray of shape (n_samples, n_joints, 3)
+        ``predict`` of each chunk, concatenated.
+    y : ndarray of shape (n_samples, n_joints, 3)
+        The dataset's joints, read with the same chunks' images.
+    """
+    chunks = [(predict(X), y) for _, X, y in progress(dataset.chunks(size), verbose=verbose,
+                                                       desc=desc, total=-(-len(dataset) // size))]
+    pred, y = (np.concatenate(parts) for parts in zip(*chunks))
+    return pred, y
 
 
 def training_subset(n_samples, max_samples, random_state):
