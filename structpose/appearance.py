@@ -37,7 +37,8 @@ __all__ = ["extract_patches", "normalize_patches", "box_iou", "MatchNet", "PartA
 
 
 _PATCH_BLOCK = 4096
-"""Patches built per block in :meth:`PartAppearance._patches` (about 100 MB of temporaries)."""
+"""Patches built per block in :meth:`PartAppearance._patches`: bounds the temporaries of
+:func:`extract_patches` and :func:`normalize_patches`."""
 
 
 def extract_patches(depth, image_index, top_left, size):
@@ -370,8 +371,10 @@ class PartAppearance(TransformerMixin, BaseEstimator):
     def _patches(self, depth, image_index, centers, reference):
         """Normalised patches centred on integer pixels ``centers`` (m, 2), float32.
 
-        Built ``_PATCH_BLOCK`` at a time: the fancy-indexing temporaries take
-        24 bytes per pixel, 20 times the patches themselves.
+        Built ``_PATCH_BLOCK`` at a time, so that the temporaries of extraction
+        and normalisation do not grow with the number of patches
+        (``benchmarks/RESULTS.md``: built whole, they took about 0.9 MB per
+        training image).
         """
         size = self.patch_size
         image_index, reference = np.asarray(image_index), np.asarray(reference)
