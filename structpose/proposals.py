@@ -243,8 +243,9 @@ class PartProposer(TransformerMixin, BaseEstimator):
     num_workers : int, default=0
         Processes that read training batches ahead when ``X`` is a
         :class:`~structpose.datasets.DepthDataset` (a torch ``DataLoader``);
-        0 reads in the training process: an ``NpyDataset`` batch reads in
-        milliseconds, about 1 % of a training step on CPU, so workers pay off
+        0 reads in the training process: an ``NpyDataset`` batch of 20 reads
+        in about 5 ms, a few per cent of a CPU training step
+        (``benchmarks/RESULTS.md``), so workers pay off
         for slow formats (PNG decoding) or fast GPUs. The batches and results
         do not depend on it.
     device : str or torch.device, default="auto"
