@@ -17,14 +17,24 @@ One iteration is one batched oracle pass at the current ``w`` (which also
 certifies the duality gap exactly: the primal needs every sample's most
 violating label), the new labels join their samples' working sets, then
 sweeps of block steps over the working sets, compiled with numba, until the
-working-set problem is solved to a fraction of the gap just certified. A
-block step is the SMO step of the sample's simplex (mass moves between the
-labels with the largest and smallest gradient, or to and from the unused
-slack), with the curvature ``||p_up - p_down||^2``: exact without lower
-bounds, an upper bound with them (the projection only flattens the dual), so
-every step increases the dual. Labels whose dual stayed zero for
-``inactive_window`` iterations leave the working set (shrinking); they come
-back through the oracle when they are violated again.
+working-set problem is solved to a fraction of the gap just certified.
+
+A block step solves one sample's block problem: the quadratic with the
+dual's gradient at ``w`` and the Hessian of the sample's planes (their Gram
+matrix, kept per sample and updated when a label joins), maximised over
+the sample's simplex by SMO steps that update the gradient through the Gram
+matrix alone (``d`` flops per label to start, not per step). Without lower
+bounds that quadratic is the dual restricted to the block; with them it is
+a lower model of it (the projection only flattens the dual), so every step
+increases the dual. Then ``v`` and ``w`` move once.
+
+Shrinking, on two levels: a sample whose duals are zero and whose labels
+all have a negative hinge leaves the sweeps until the next exact check of
+the working-set gap finds it violated (liblinear's shrinking), and labels
+whose dual stayed zero for ``inactive_window`` oracle passes leave the
+working set; they come back through the oracle when they are violated
+again. The planes live in one pool of rows, reused as labels leave, so the
+memory follows the live working sets, not their largest size.
 """
 
 import numba
@@ -39,6 +49,12 @@ __all__ = ["DualCoordinateSSVM"]
 # the working-set problem is solved until its gap is this fraction of the gap
 # certified by the last oracle pass: tighter costs sweeps, looser costs passes
 _INNER_FRACTION = 0.1
+# sweeps between two exact checks of the working-set gap, once past the first
+# checks at sweeps 1, 2, 4 and 8: a check costs about one sweep over every sample
+_CHECK_PERIOD = 16
+# sweeps between two exact checks of the working-set gap, once past the first
+# checks at sweeps 1, 2, 4 and 8: a check costs about one sweep over every sample
+_CHECK_PERIOD = 16
 
 
 class DualCoordinateSSVM(BaseSSVM):
@@ -88,21 +104,25 @@ class DualCoordinateSSVM(BaseSSVM):
             check_positive(self.inactive_window, "inactive_window", integer=True)
 
     def _relabel(self, dual, shift):
-        planes = dual["planes"] + shift[:, None, :] * dual["valid"][..., None]
-        return dict(dual, planes=planes)
+        pool = dual["pool"].copy()
+        sample, slot = np.nonzero(dual["rows"] >= 0)
+        pool[dual["rows"][sample, slot]] += shift[sample]
+        return dict(dual, pool=pool)
 
     def _solve(self, X, Y, psi_true, w0, dual):
         n, d = psi_true.shape
         C, lb = float(self.C), self._lb
         window = None if self.inactive_window is None else int(self.inactive_window)
         if dual is not None:
-            planes, losses, alpha, valid = (dual[k].copy() for k in
-                                            ("planes", "losses", "alpha", "valid"))
+            pool, rows, losses, alpha = (dual[k].copy() for k in
+                                         ("pool", "rows", "losses", "alpha"))
         else:
-            planes, losses = np.zeros((n, 4, d)), np.zeros((n, 4))
-            alpha, valid = np.zeros((n, 4)), np.zeros((n, 4), dtype=bool)
+            pool, rows = np.zeros((n, d)), np.full((n, 2), -1, dtype=np.intp)
+            losses, alpha = np.zeros((n, 2)), np.zeros((n, 2))
         age = np.zeros(alpha.shape, dtype=np.int64)
-        v = np.einsum("nm,nmd->d", alpha, planes)
+        gram = np.zeros(rows.shape + rows.shape[1:])
+        _gram_rows(pool, rows, np.arange(n), gram)
+        v = _sum_planes(pool, rows, alpha)
         w = w0 if dual is None else np.maximum(v, lb)
         best_primal, w_best, converged = np.inf, w, False
         target = np.inf
@@ -119,28 +139,28 @@ class DualCoordinateSSVM(BaseSSVM):
                 converged = True
                 break
             # a label joins when it beats every label the sample already holds
-            held = np.where(valid, losses - planes @ w, -np.inf).max(axis=1)
+            held = np.where(rows >= 0, losses - (pool @ w)[rows], -np.inf).max(axis=1)
             new = np.flatnonzero(hinge > np.maximum(held, 0.0) + 1e-12 * np.maximum(1.0, hinge))
             gap = primal - dual_value
             if new.size:
-                planes, losses, alpha, valid, age = _insert(planes, losses, alpha, valid, age,
-                                                            new, dpsi[new], loss[new])
+                pool, rows, gram, losses, alpha, age = _insert(
+                    pool, rows, gram, losses, alpha, age, new, dpsi[new], loss[new])
                 target = _INNER_FRACTION * max(gap, self.tol * abs(primal))
             else:
                 # the working sets hold every violated label: the gap left is the
                 # working-set problem's own, so solve that more tightly
                 target = _INNER_FRACTION * min(target, gap)
             order_seed = int(self._rng.randint(2 ** 31 - 1))
-            v = np.einsum("nm,nmd->d", alpha, planes)      # re-summed: no drift
-            _sweeps(planes, losses, alpha, valid, v, lb, C, target, int(self.max_sweeps),
+            v = _sum_planes(pool, rows, alpha)      # re-summed: no drift
+            _sweeps(pool, rows, gram, losses, alpha, v, lb, C, target, int(self.max_sweeps),
                     int(self.inner_steps), order_seed)
             w = np.maximum(v, lb)
             if window is not None:
                 age = np.where(alpha > 0, 0, age + 1)
-                drop = valid & (age > window)
-                valid &= ~drop
+                drop = (rows >= 0) & (age > window)
+                rows[drop] = -1
                 alpha[drop] = 0.0
-        return w_best, converged, dict(planes=planes, losses=losses, alpha=alpha, valid=valid)
+        return w_best, converged, dict(pool=pool, rows=rows, losses=losses, alpha=alpha)
 
 
 def _dual(alpha, losses, v, lb):
@@ -148,25 +168,59 @@ def _dual(alpha, losses, v, lb):
     return float(np.sum(alpha * losses) + 0.5 * w @ w - w @ v)
 
 
-def _insert(planes, losses, alpha, valid, age, rows, new_planes, new_losses):
-    """Put each new label into a free slot of its sample, growing the slots when full."""
-    free = ~valid[rows]
-    if not free.any(axis=1).all():
-        n, m, d = planes.shape
-        grow = m
-        planes = np.concatenate([planes, np.zeros((n, grow, d))], axis=1)
-        losses = np.concatenate([losses, np.zeros((n, grow))], axis=1)
-        alpha = np.concatenate([alpha, np.zeros((n, grow))], axis=1)
-        valid = np.concatenate([valid, np.zeros((n, grow), dtype=bool)], axis=1)
-        age = np.concatenate([age, np.zeros((n, grow), dtype=age.dtype)], axis=1)
-        free = ~valid[rows]
-    slot = np.argmax(free, axis=1)
-    planes[rows, slot] = new_planes
-    losses[rows, slot] = new_losses
-    alpha[rows, slot] = 0.0
-    valid[rows, slot] = True
-    age[rows, slot] = 0
-    return planes, losses, alpha, valid, age
+def _sum_planes(pool, rows, alpha):
+    """``v = sum_ij alpha_ij p_ij``, shape (d,)."""
+    held = rows >= 0
+    return alpha[held] @ pool[rows[held]]
+
+
+def _insert(pool, rows, gram, losses, alpha, age, samples, new_planes, new_losses):
+    """Store each new label's plane in a free row of the pool and a free slot of its sample.
+
+    The slots per sample double when one is full; the pool doubles when it has
+    fewer free rows than new planes (the pool holds only live planes, so it
+    stays near ``n_samples * mean working-set size`` rows).
+    """
+    if (rows[samples] >= 0).all(axis=1).any():
+        m = rows.shape[1]
+        rows = np.concatenate([rows, np.full((len(rows), m), -1, dtype=rows.dtype)], axis=1)
+        losses, alpha, age = (np.concatenate([a, np.zeros_like(a)], axis=1)
+                              for a in (losses, alpha, age))
+        gram = np.zeros(rows.shape + rows.shape[1:])
+        _gram_rows(pool, rows, np.arange(len(rows)), gram)
+    used = np.zeros(len(pool), dtype=bool)
+    used[rows[rows >= 0]] = True
+    free = np.flatnonzero(~used)
+    if free.size < len(samples):
+        grow = max(len(pool), len(samples) - free.size)
+        pool = np.concatenate([pool, np.zeros((grow, pool.shape[1]))])
+        free = np.concatenate([free, np.arange(len(pool) - grow, len(pool))])
+    slot = np.argmax(rows[samples] < 0, axis=1)
+    rows[samples, slot] = free[:len(samples)]
+    pool[rows[samples, slot]] = new_planes
+    losses[samples, slot] = new_losses
+    alpha[samples, slot] = 0.0
+    age[samples, slot] = 0
+    _gram_rows(pool, rows, samples, gram)
+    return pool, rows, gram, losses, alpha, age
+
+
+@numba.njit(cache=True)
+def _gram_rows(pool, rows, samples, gram):
+    """Recompute the Gram matrices of ``samples``' working sets, in place."""
+    m, d = rows.shape[1], pool.shape[1]
+    for i in samples:
+        for a in range(m):
+            if rows[i, a] < 0:
+                continue
+            for b in range(a + 1):
+                if rows[i, b] < 0:
+                    continue
+                s = 0.0
+                for k in range(d):
+                    s += pool[rows[i, a], k] * pool[rows[i, b], k]
+                gram[i, a, b] = s
+                gram[i, b, a] = s
 
 
 @numba.njit(cache=True)
@@ -176,76 +230,132 @@ def _project(v, lb, w):
 
 
 @numba.njit(cache=True)
-def _sweeps(planes, losses, alpha, valid, v, lb, C, target, max_sweeps, inner_steps, seed):
-    """Block SMO sweeps, in place on ``alpha`` and ``v``, until the working-set gap <= target.
+def _move(v, w, lb, delta, plane):
+    """``v += delta * plane`` and ``w = max(v, lb)``, in one pass."""
+    for k in range(v.shape[0]):
+        v[k] += delta * plane[k]
+        w[k] = v[k] if v[k] > lb[k] else lb[k]
 
+
+@numba.njit(cache=True)
+def _block_step(g, gram, alpha, rows, C, inner_steps):
+    """Maximise ``g . delta - 0.5 delta' gram delta`` over one sample's simplex.
+
+    SMO steps in place on the sample's ``alpha`` (``sum <= C``, ``>= 0``) and
+    on ``g``, the gradient of that quadratic, kept exact through the Gram
+    matrix: the dual's own gradient without lower bounds, and a model whose
+    maximiser increases the dual with them (the projection only flattens it).
+    """
+    m = g.shape[0]
+    for _ in range(inner_steps):
+        used = 0.0
+        # -1 is the unused slack (gradient 0): it can always take mass back,
+        # and give mass while some is free
+        up, up_grad = -1, 0.0
+        down, down_grad = -1, np.inf
+        for j in range(m):
+            if rows[j] < 0:
+                continue
+            used += alpha[j]
+            if g[j] > up_grad:
+                up, up_grad = j, g[j]
+            if alpha[j] > 0 and g[j] < down_grad:
+                down, down_grad = j, g[j]
+        if C - used > 0 and down_grad > 0:
+            down, down_grad = -1, 0.0
+        violation = up_grad - down_grad
+        if up == down or violation <= 1e-12 * (1.0 + abs(up_grad)):
+            return
+        if up >= 0 and down >= 0:
+            curvature = gram[up, up] + gram[down, down] - 2.0 * gram[up, down]
+            available = alpha[down]
+        elif up >= 0:
+            curvature, available = gram[up, up], C - used
+        else:
+            curvature, available = gram[down, down], alpha[down]
+        t = available
+        if curvature > 0:
+            t = min(available, violation / curvature)
+        if t <= 0:
+            return
+        for j in range(m):
+            if rows[j] >= 0:
+                if up >= 0:
+                    g[j] -= t * gram[j, up]
+                if down >= 0:
+                    g[j] += t * gram[j, down]
+        if up >= 0:
+            alpha[up] += t
+        if down >= 0:
+            alpha[down] = max(alpha[down] - t, 0.0)
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract"})
+def _gradient(pool, rows, losses, w, g):
+    """``g_j = l_j - p_j . w`` over one sample's working set; returns ``max(0, max_j g_j)``."""
+    best = 0.0
+    for j in range(rows.shape[0]):
+        g[j] = 0.0
+        if rows[j] >= 0:
+            s = losses[j]
+            for k in range(w.shape[0]):
+                s -= pool[rows[j], k] * w[k]
+            g[j] = s
+            if s > best:
+                best = s
+    return best
+
+
+@numba.njit(cache=True)
+def _sweeps(pool, rows, gram, losses, alpha, v, lb, C, target, max_sweeps, inner_steps, seed):
+    """Block sweeps over the working sets, in place on ``alpha`` and ``v``, until
+    the working-set gap is at most ``target``.
+
+    A sample whose duals are all zero and whose labels all have a negative
+    hinge leaves the sweeps (shrinking, as in liblinear). The gap is checked
+    exactly, over every sample, after sweeps 1, 2, 4, 8 and then every
+    ``_CHECK_PERIOD``; a check brings back the samples it finds violated.
     Returns the number of sweeps run.
     """
-    n, m, d = planes.shape
+    n, m = rows.shape
+    d = pool.shape[1]
     np.random.seed(seed)
     w = np.empty(d)
     _project(v, lb, w)
-    sqnorm = np.zeros((n, m))
-    for i in range(n):
-        for j in range(m):
-            if valid[i, j]:
-                sqnorm[i, j] = planes[i, j] @ planes[i, j]
+    g = np.empty(m)
+    before = np.empty(m)
+    active = np.ones(n, dtype=np.bool_)
     sweep = 0
     for sweep in range(1, max_sweeps + 1):
         for i in np.random.permutation(n):
-            for _ in range(inner_steps):
-                used = 0.0
-                # -1 is the unused slack (gradient 0): it can always take mass
-                # back, and give mass while some is free
-                up, up_grad = -1, 0.0
-                down, down_grad = -1, np.inf
-                for j in range(m):
-                    if not valid[i, j]:
-                        continue
-                    g = losses[i, j] - planes[i, j] @ w
-                    used += alpha[i, j]
-                    if g > up_grad:
-                        up, up_grad = j, g
-                    if alpha[i, j] > 0 and g < down_grad:
-                        down, down_grad = j, g
-                free = C - used
-                if free > 0 and down_grad > 0:
-                    down, down_grad = -1, 0.0
-                if up == down or up_grad - down_grad <= 1e-12 * (1.0 + abs(up_grad)):
-                    break
-                if up >= 0 and down >= 0:
-                    curvature = (sqnorm[i, up] + sqnorm[i, down]
-                                 - 2.0 * (planes[i, up] @ planes[i, down]))
-                    available = alpha[i, down]
-                elif up >= 0:
-                    curvature, available = sqnorm[i, up], free
-                else:
-                    curvature, available = sqnorm[i, down], alpha[i, down]
-                step = available
-                if curvature > 0:
-                    step = min(available, (up_grad - down_grad) / curvature)
-                if step <= 0:
-                    break
-                if up >= 0:
-                    alpha[i, up] += step
-                    v += step * planes[i, up]
-                if down >= 0:
-                    alpha[i, down] = max(alpha[i, down] - step, 0.0)
-                    v -= step * planes[i, down]
-                _project(v, lb, w)
-        # working-set primal against the dual at the current point
-        hinge_sum = 0.0
-        dual = 0.5 * (w @ w) - w @ v
-        for i in range(n):
-            best = 0.0
+            if not active[i]:
+                continue
+            _gradient(pool, rows[i], losses[i], w, g)
+            before[:] = alpha[i]
+            _block_step(g, gram[i], alpha[i], rows[i], C, inner_steps)
+            moved, used, best = False, 0.0, 0.0
             for j in range(m):
-                if valid[i, j]:
+                delta = alpha[i, j] - before[j]
+                if delta != 0.0:
+                    moved = True
+                    _move(v, w, lb, delta, pool[rows[i, j]])
+                used += alpha[i, j]
+                if rows[i, j] >= 0 and g[j] > best:
+                    best = g[j]
+            if not moved and used == 0.0 and best == 0.0:
+                active[i] = False
+        if sweep & (sweep - 1) and sweep % _CHECK_PERIOD and sweep < max_sweeps:
+            continue
+        dual = 0.5 * (w @ w) - w @ v
+        hinge_sum = 0.0
+        for i in range(n):
+            hinge = _gradient(pool, rows[i], losses[i], w, g)
+            hinge_sum += hinge
+            for j in range(m):
+                if rows[i, j] >= 0:
                     dual += alpha[i, j] * losses[i, j]
-                    g = losses[i, j] - planes[i, j] @ w
-                    if g > best:
-                        best = g
-            hinge_sum += best
-        primal = 0.5 * (w @ w) + C * hinge_sum
-        if primal - dual <= target:
+            if hinge > 0.0:
+                active[i] = True
+        if 0.5 * (w @ w) + C * hinge_sum - dual <= target:
             break
     return sweep
