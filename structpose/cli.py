@@ -28,9 +28,12 @@ def _add_preview(subparsers):
 
 
 def _add_rendering_arguments(p):
-    """``--difficulty`` and ``--seed`` of the commands that render synthetic images."""
+    """``--difficulty``, ``--bodies`` and ``--seed`` of the commands that render images."""
     p.add_argument("--difficulty", default="normal",
                    help="easy | normal | hard, or a number in [0, 1] (default normal)")
+    p.add_argument("--bodies", default="training",
+                   help="training | held_out: subjects outside every training range, to "
+                        "check generalisation (default training)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
@@ -46,7 +49,7 @@ def _run_preview(args):
     from .plotting import plot_samples
 
     X, y = make_depth_poses(args.n_samples, difficulty=_difficulty(args.difficulty),
-                            random_state=args.seed)
+                            bodies=args.bodies, random_state=args.seed)
     fig = plot_samples(X, y)
     fig.savefig(args.out, dpi=100, bbox_inches="tight")
     print(f"wrote {args.out} ({len(X)} samples, difficulty {args.difficulty})")
@@ -70,7 +73,7 @@ def _run_render(args):
     from .datasets import render_dataset
 
     data = render_dataset(args.out, args.n_samples, difficulty=_difficulty(args.difficulty),
-                          random_state=args.seed, n_jobs=args.n_jobs, overwrite=args.force,
+                          bodies=args.bodies, random_state=args.seed, n_jobs=args.n_jobs, overwrite=args.force,
                           verbose=1)
     print(f"wrote {len(data)} images of {data.image_shape[0]}x{data.image_shape[1]} to "
           f"{args.out} (train on it with --data npy:{args.out})")

@@ -118,6 +118,10 @@ def test_render_then_train_and_evaluate_stream_from_the_folder(tmp_path, capsys)
     assert np.abs(rendered.read()[0] - X).max() <= 0.0005 + 1e-6
     assert main(["render", "--n-samples", "2", "--out", str(folder)]) == 2
     assert "overwrite" in capsys.readouterr().err
+    assert main(["render", "--n-samples", "2", "--bodies", "kids", "--out",
+                 str(tmp_path / "other")]) == 2
+    assert "bodies must be one of" in capsys.readouterr().err
+    assert not (tmp_path / "other").exists()          # refused before any work
     out = tmp_path / "m.joblib"
     argv = ["train", "--out", str(out)] + TINY[2:] + ["--data", f"npy:{folder}"]
     assert main(argv) == 0

@@ -41,7 +41,7 @@ def test_multiclass_loss_augmented_inference_is_the_brute_force_argmax():
     w = rng.randn(model.size_joint_feature)
     Y_hat = model.batch_loss_augmented_inference(X, Y, w)
     for i in range(20):
-        values = [model.loss(X[i], Y[i], c) + w @ model.joint_feature(X[i], c) for c in range(5)]
+        values = [model.task_loss(X[i], Y[i], c) + w @ model.joint_feature(X[i], c) for c in range(5)]
         assert Y_hat[i] == int(np.argmax(values))
     np.testing.assert_array_equal(model.batch_inference(X, w),
                                   np.argmax(X @ w.reshape(5, 4).T, axis=1))
@@ -221,3 +221,26 @@ def test_initialize_binds_dimensions_without_mutating_the_model():
     bound = model.initialize(X, Y)
     assert model.n_features is None and bound.n_features == 2
     assert bound.size_joint_feature == 19 * 2 + 18 * 6
+
+
+@pytest.mark.parametrize("name", ["multiclass", "pictorial"])
+def test_single_sample_contract_is_the_batch_contract_on_one_sample(name):
+    # PictorialStructure's ``loss`` parameter once shadowed the single-sample
+    # task loss: every single-sample method must work on every model
+    rng = np.random.RandomState(3)
+    if name == "multiclass":
+        X, Y = rng.randn(4, 3), np.array([0, 2, 1, 2])
+        model = MultiClass(3).initialize(X, Y)
+    else:
+        X, Y = _tiny_problem(4)
+        model = PictorialStructure(TINY, loss="distance").initialize(X, Y)
+    w = rng.randn(model.size_joint_feature)
+    Y_hat = model.batch_loss_augmented_inference(X, Y, w)
+    assert (model.batch_loss(X, Y, Y_hat) > 0).any()
+    for i in range(model.n_samples(X)):
+        x = model.take(X, i)
+        np.testing.assert_array_equal(model.loss_augmented_inference(x, Y[i], w), Y_hat[i])
+        np.testing.assert_array_equal(model.inference(x, w), model.batch_inference(X, w)[i])
+        np.testing.assert_array_equal(model.joint_feature(x, Y_hat[i]),
+                                      model.batch_joint_feature(X, Y_hat)[i])
+        assert model.task_loss(x, Y[i], Y_hat[i]) == model.batch_loss(X, Y, Y_hat)[i]

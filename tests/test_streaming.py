@@ -76,6 +76,10 @@ def test_render_dataset_is_make_depth_poses_whatever_the_chunks(tmp_path):
     with pytest.raises(FileExistsError, match="overwrite=True"):
         render_dataset(tmp_path / "a", 2, random_state=5)
     assert not list((tmp_path / "a").glob(".*"))           # no temporary file left
+    _, y_out = make_depth_poses(3, bodies="held_out", random_state=5)
+    held_out = render_dataset(tmp_path / "b", 3, bodies="held_out", chunk_size=2,
+                              random_state=5)
+    np.testing.assert_array_equal(held_out.read()[1], y_out)
 
 
 def test_npy_dataset_refuses_bad_files(tmp_path, data):

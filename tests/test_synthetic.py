@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from structpose.camera import KINECT_V2_HALF, DepthCamera
-from structpose.datasets._body import PROPORTIONS, Subject, body_primitives, sample_subject
+from structpose.datasets._body import (HELD_OUT_RANGES, PROPORTIONS, TRAINING_RANGES, Subject,
+                                      body_primitives, sample_subject)
 from structpose.datasets._noise import kinect_noise
 from structpose.datasets._poses import LIMITS, forward_kinematics, sample_pose
 from structpose.datasets._render import (Primitives, intersect_boxes, intersect_ellipsoids,
@@ -97,6 +98,8 @@ def test_other_image_shape_scales_the_kinect_camera():
     ({"difficulty": 1.5}, "difficulty"),
     ({"difficulty": None}, "difficulty"),
     ({"camera": KINECT_V2_HALF.scaled(2.0)}, "camera"),
+    ({"bodies": "children"}, "bodies"),
+    ({"bodies": None}, "bodies"),
 ])
 def test_bad_input_raises_value_error_naming_the_argument(kwargs, match):
     kwargs = {"n_samples": 1, **kwargs}
@@ -405,6 +408,32 @@ def test_sample_subject_ranges():
     for factor in ("trunk", "limbs"):
         values = np.array([getattr(s, factor) for s in subjects])
         assert 0.92 <= values.min() and values.max() <= 1.08
+
+
+def test_held_out_subjects_lie_outside_every_training_range():
+    rng = np.random.default_rng(0)
+    subjects = [sample_subject(rng, held_out=True) for _ in range(400)]
+    for name, ((lo, hi),) in TRAINING_RANGES.items():
+        values = np.array([getattr(s, name) for s in subjects])
+        assert ((values < lo) | (values > hi)).all(), name
+        for low, high in HELD_OUT_RANGES[name]:
+            inside = (values >= low) & (values <= high)
+            # uniform on the union: each interval gets its share of the length
+            share = (high - low) / sum(b - a for a, b in HELD_OUT_RANGES[name])
+            assert abs(inside.mean() - share) < 0.08, name
+
+
+def test_held_out_bodies_keep_each_samples_pose():
+    _, y, info = make_depth_poses(6, return_info=True, random_state=4)
+    X_out, y_out, out = make_depth_poses(6, bodies="held_out", return_info=True,
+                                         random_state=4)
+    for name in info.angles:
+        np.testing.assert_array_equal(out.angles[name], info.angles[name])
+    assert ((out.subject_height < 1.4) | (out.subject_height > 2.0)).all()
+    assert ((out.build < 0.85) | (out.build > 1.15)).all()
+    # other bodies, so other images and joints
+    assert not np.allclose(y_out, y)
+    assert (X_out > 0).mean() > 0.5
 
 
 def test_build_thickens_the_body():

@@ -12,7 +12,8 @@ import numpy as np
 
 from ._render import Primitives
 
-__all__ = ["PROPORTIONS", "SHOULDER_DROP_DEG", "Subject", "sample_subject",
+__all__ = ["PROPORTIONS", "SHOULDER_DROP_DEG", "TRAINING_RANGES", "HELD_OUT_RANGES", "Subject",
+           "sample_subject",
            "body_primitives", "lowest_point"]
 
 PROPORTIONS = {
@@ -82,12 +83,38 @@ class Subject:
         return self.build * np.sqrt(self.height / _REFERENCE_HEIGHT)
 
 
-def sample_subject(rng):
-    """Draw a subject: height uniform in 1.4-2.0 m, build in 0.85-1.15, trunk
-    and limb factors in 0.92-1.08."""
-    height, build, trunk, limbs = rng.uniform([1.4, 0.85, 0.92, 0.92], [2.0, 1.15, 1.08, 1.08])
-    return Subject(height=float(height), build=float(build), trunk=float(trunk),
-                   limbs=float(limbs))
+TRAINING_RANGES = {"height": ((1.4, 2.0),), "build": ((0.85, 1.15),),
+                   "trunk": ((0.92, 1.08),), "limbs": ((0.92, 1.08),)}
+"""The subjects the renderer draws for training: each parameter uniform in its range."""
+
+HELD_OUT_RANGES = {"height": ((1.10, 1.38), (2.02, 2.15)), "build": ((0.70, 0.83), (1.17, 1.40)),
+                   "trunk": ((0.80, 0.90), (1.10, 1.25)), "limbs": ((0.80, 0.90), (1.10, 1.25))}
+"""Subjects no training image shows: every parameter outside its training range
+(children and very tall people; thin and heavy builds; broad or narrow trunks and
+limbs), uniform on the union of the intervals. For checks of generalisation."""
+
+
+def sample_subject(rng, held_out=False):
+    """Draw a subject from :data:`TRAINING_RANGES`, or :data:`HELD_OUT_RANGES`.
+
+    Both draw the same four uniforms from ``rng``, so everything drawn after
+    the subject (the pose first) is the same for the same stream.
+    """
+    ranges = HELD_OUT_RANGES if held_out else TRAINING_RANGES
+    u = rng.uniform(size=4)
+    values = {name: _uniform_on_union(ui, ranges[name]) for name, ui in zip(ranges, u)}
+    return Subject(**values)
+
+
+def _uniform_on_union(u, intervals):
+    """The point at fraction ``u`` of the total length of disjoint ``intervals``."""
+    lengths = np.array([hi - lo for lo, hi in intervals])
+    at = u * lengths.sum()
+    for (lo, hi), length in zip(intervals, lengths):
+        if at <= length:
+            return float(lo + at)
+        at -= length
+    return float(intervals[-1][1])
 
 
 def body_primitives(joints, frames, subject):

@@ -15,17 +15,21 @@ from sklearn.utils import Bunch, check_random_state
 
 from ..camera import KINECT_V2, KINECT_V2_HALF, DepthCamera
 from ..skeleton import K2HGD
-from ..utils.validation import check_positive
+from ..utils.validation import check_choice, check_positive
 from ._body import body_primitives, lowest_point, sample_subject
 from ._noise import kinect_noise
 from ._poses import LIMITS, forward_kinematics, sample_pose
 from ._render import render
 from ._scene import sample_placement, sample_scenery
 
-__all__ = ["make_depth_poses", "DIFFICULTIES"]
+__all__ = ["make_depth_poses", "DIFFICULTIES", "BODIES"]
 
 DIFFICULTIES = {"easy": 0.0, "normal": 0.5, "hard": 1.0}
 """Named difficulty levels and the numeric level each stands for."""
+
+BODIES = ("training", "held_out")
+"""The subject distributions: the training ranges, or outside all of them
+(:data:`~structpose.datasets._body.HELD_OUT_RANGES`)."""
 
 _VISIBILITY_TOL = 0.005    # metres: a joint this close outside a primitive counts as inside
 _VISIBILITY_TOL_DEPTH = 0.03   # metres: slack on "no deeper than the primitive is thick"
@@ -72,7 +76,12 @@ def _check_camera(camera, image_shape):
     return camera
 
 
-def _draw_scene(rng, camera, level):
+def _check_bodies(bodies):
+    """``bodies`` validated, as the ``held_out`` flag of the renderer."""
+    return check_choice(bodies, "bodies", BODIES) == "held_out"
+
+
+def _draw_scene(rng, camera, level, held_out=False):
     """Draw one subject, pose and scene.
 
     Returns
@@ -86,7 +95,7 @@ def _draw_scene(rng, camera, level):
     angles : dict of str to float
     """
     hard = bool(rng.random() < _hard_share(level))
-    subject = sample_subject(rng)
+    subject = sample_subject(rng, held_out)
     category, angles = sample_pose(rng, hard)
     joints, frames = forward_kinematics(angles, subject.height)
     body = body_primitives(joints, frames, subject)
@@ -120,10 +129,10 @@ def _visibility(camera, scene, world, uvz, depth, labels, owner):
             & (uvz[:, 2] - depth[row, col] <= scene.thickness()[prim] + _VISIBILITY_TOL_DEPTH))
 
 
-def _render_sample(seed, camera, level):
+def _render_sample(seed, camera, level, held_out=False):
     """Draw and render one sample from its own seed."""
     rng = np.random.default_rng(seed)
-    scene, world, meta, angles = _draw_scene(rng, camera, level)
+    scene, world, meta, angles = _draw_scene(rng, camera, level, held_out)
     depth, labels, owner = render(camera, scene)
     uvz = camera.to_image(world)
     visible = _visibility(camera, scene, world, uvz, depth, labels, owner)
@@ -131,15 +140,16 @@ def _render_sample(seed, camera, level):
     return noisy, uvz, world, visible, labels, meta, angles
 
 
-def _render_chunk(seeds, camera, level):
-    return [_render_sample(seed, camera, level) for seed in seeds]
+def _render_chunk(seeds, camera, level, held_out=False):
+    return [_render_sample(seed, camera, level, held_out) for seed in seeds]
 
 
 def make_depth_poses(n_samples=100, *, image_shape=(212, 256), camera=None,
-                     difficulty="normal", return_info=False, n_jobs=None, random_state=None):
+                     difficulty="normal", bodies="training", return_info=False, n_jobs=None,
+                     random_state=None):
     """Render synthetic depth images of people with their 19 joints.
 
-    Each sample is a new subject (height 1.4-2.0 m, build +-15 %) of tapered
+    Each sample is a new subject (height 1.4-2.0 m, build +-15 %; see ``bodies``) of tapered
     capsules and ellipsoids on the K2HGD skeleton, in a pose drawn inside
     anatomical joint limits (standing, walking, gesturing; and the hard
     cases: bending, crouching, kicking, arms crossing the torso or overhead,
@@ -174,6 +184,13 @@ def make_depth_poses(n_samples=100, *, image_shape=(212, 256), camera=None,
         hard poses and orientations (5 % + 75 % x level), the clutter count,
         the noise level and the range of camera distances and angles. "hard"
         is the held-out test distribution.
+    bodies : {"training", "held_out"}, default="training"
+        The subjects. "training" draws height, build and the trunk and limb
+        factors from the ranges above; "held_out" draws every one of them
+        outside its training range (heights 1.10-1.38 and 2.02-2.15 m, builds
+        0.70-0.83 and 1.17-1.40, trunk and limb factors 0.80-0.90 and
+        1.10-1.25), bodies no model trained on "training" images has seen:
+        a check of generalisation. Sample ``i`` has the same pose with both.
     return_info : bool, default=False
         Also return a :class:`~sklearn.utils.Bunch` of ground truth.
     n_jobs : int, default=None
@@ -238,8 +255,9 @@ def make_depth_poses(n_samples=100, *, image_shape=(212, 256), camera=None,
     check_positive(n_samples, "n_samples", integer=True)
     camera = _check_camera(camera, image_shape)
     level = _check_difficulty(difficulty)
+    held_out = _check_bodies(bodies)
     return render_samples(sample_seeds(n_samples, random_state), camera, level,
-                          return_info=return_info, n_jobs=n_jobs)
+                          held_out=held_out, return_info=return_info, n_jobs=n_jobs)
 
 
 def sample_seeds(n_samples, random_state):
@@ -248,8 +266,9 @@ def sample_seeds(n_samples, random_state):
     return np.random.SeedSequence([int(e) for e in entropy]).spawn(int(n_samples))
 
 
-def render_samples(seeds, camera, level, *, return_info=False, n_jobs=None):
-    """``make_depth_poses`` for given per-sample ``seeds``, a validated camera and level."""
+def render_samples(seeds, camera, level, *, held_out=False, return_info=False, n_jobs=None):
+    """``make_depth_poses`` for given per-sample ``seeds``, a validated camera, level
+    and body distribution."""
     n_samples = len(seeds)
     X = np.empty((n_samples, camera.height, camera.width), np.float32)
     n_joints = K2HGD.n_joints
@@ -269,13 +288,13 @@ def render_samples(seeds, camera, level, *, return_info=False, n_jobs=None):
 
     if effective_n_jobs(n_jobs) == 1:
         for i, seed in enumerate(seeds):
-            store(i, _render_sample(seed, camera, level))
+            store(i, _render_sample(seed, camera, level, held_out))
     else:
         chunks = [c for c in np.array_split(np.arange(n_samples),
                                             min(n_samples, 4 * effective_n_jobs(n_jobs)))
                   if len(c)]
         results = Parallel(n_jobs=n_jobs)(
-            delayed(_render_chunk)([seeds[i] for i in chunk], camera, level)
+            delayed(_render_chunk)([seeds[i] for i in chunk], camera, level, held_out)
             for chunk in chunks)
         for chunk in chunks:
             for i, sample in zip(chunk, results.pop(0)):   # free each chunk once copied

@@ -18,9 +18,10 @@ will recognise it) is:
     ``argmax_y w . psi(x, y)``.
 ``loss_augmented_inference(x, y, w)`` / ``batch_loss_augmented_inference(X, Y, w)``
     ``argmax_y' loss(x, y, y') + w . psi(x, y')`` (margin rescaling).
-``loss(x, y, y_hat)`` / ``batch_loss(X, Y, Y_hat)``
+``task_loss(x, y, y_hat)`` / ``batch_loss(X, Y, Y_hat)``
     Non-negative task loss, zero when ``y_hat == y``; ``x`` is passed because
-    geometric losses need the candidate positions.
+    geometric losses need the candidate positions. (Not ``loss``: models
+    name their choice of task loss with a ``loss`` parameter.)
 ``latent(x, z, w)`` / ``batch_latent(X, Z, w)``
     The latent hook: impute the best-scoring label consistent with the
     observed (weak) label ``z``; ``w=None`` gives the model's documented
@@ -164,7 +165,7 @@ class StructuredModel(BaseEstimator):
         """Most violating label of one sample (margin rescaling)."""
         return self.batch_loss_augmented_inference(_batch_of_one(x), _batch_of_one(y), w)[0]
 
-    def loss(self, x, y, y_hat):
+    def task_loss(self, x, y, y_hat):
         """Task loss of predicting ``y_hat`` when the truth is ``y`` (float)."""
         return float(self.batch_loss(_batch_of_one(x), _batch_of_one(y),
                                      _batch_of_one(y_hat))[0])
