@@ -24,15 +24,22 @@ How each curve is sampled:
 * dlib: the weights of every oracle pass (the Python callback sees each
   new iterate), time since the problem was built, stopped likewise.
 
-``--suite pictorial`` (the default before the digits suite): for every
-learner x QP backend (BCFW with gap sampling and its label cache, and the
-classical BCFW: permutation order, no cache, averaging): time and oracle
-calls until the primal objective is within 1 % and 0.1 % of the best primal
-found by any solver,
-iterations, final train/test Hamming error; a table per problem and a PNG of
-relative primal suboptimality against time (log scale). Then the scaling in
-the number of samples N with ``n_jobs`` 1 and 2 (OneSlackSSVM + osqp, time to
-0.1 % and time per batched oracle pass).
+``--suite pictorial``: the 19-part tree problems of
+:func:`~structpose.models.make_pictorial_problem` (N = 100, n = 25 and
+N = 400, n = 64 candidates; ``--quick``: N = 60, n = 16), ``C=1``, Hamming
+loss, no bounds (``PictorialStructure(min_deformation=None)``, the problem
+dlib can solve too). Every learner (n-slack and 1-slack with the osqp and
+own dual coordinate QP backends, dual coordinate descent, BCFW with gap
+sampling and its label cache, the classical BCFW: permutation order, no
+cache, averaging, and the subgradient method) runs until ``--time-limit``
+or its ``tol=1e-4``, and dlib's ``structural_svm_problem`` (1-slack OCA)
+runs with the model's exact loss-augmented inference as its separation
+oracle, its objective recomputed by :func:`structured_primal`. The table
+gives the time to 1 % and 0.1 % of the best objective, which the best
+lower bound (the learners' duals) certifies; ``bench_solvers.png`` plots
+the suboptimality against time. Then the scaling in the number of samples
+N with ``n_jobs`` 1 and 2 (OneSlackSSVM + osqp, time to 0.1 % and time per
+batched oracle pass).
 
 Usage::
 
@@ -40,20 +47,57 @@ Usage::
     .venv/bin/python benchmarks/bench_solvers.py --suite pictorial --quick
     .venv/bin/python benchmarks/bench_solvers.py --suite all --out results/
 
-BLAS runs on one thread (set before NumPy is imported, and threadpoolctl).
-Timings on a shared machine are noisy: compare learners within one run.
+BLAS runs on one thread (set before NumPy is imported, and threadpoolctl),
+freed memory stays in the process (:func:`_keep_freed_memory`), and each
+learner is fitted once on ten samples before its clock starts (compiled
+kernels). Timings on a shared machine are noisy: compare learners within
+one run.
 """
 
+import ctypes
+import ctypes.util
 import os
 
 for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_var] = "1"
+
+
+def _keep_freed_memory(prefault_mb=1024):
+    """Let glibc keep freed memory in the process, and touch ``prefault_mb`` of it once.
+
+    On the project's VMs the host backs guest memory lazily and takes back
+    the pages the guest frees: a page touched for the first time costs about
+    8 ms per MB there (measured: 600 MB in 5 s; 0.1 s once touched), so the
+    same fit took 0.3 s or 1.5 s depending on what the process had touched
+    before. With freed memory kept in the process (``mallopt``: no trimming,
+    no ``mmap`` for large blocks) and a first block touched and freed here,
+    every solver's buffers (structpose's, dlib's, liblinear's) come from
+    pages already touched. Returns False where glibc is not there.
+    """
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    libc = ctypes.CDLL(name)
+    if not hasattr(libc, "mallopt"):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    if not (libc.mallopt(m_mmap_threshold, 2 ** 30) and libc.mallopt(m_trim_threshold, 2 ** 31 - 1)):
+        return False
+    import numpy
+
+    block = numpy.ones(prefault_mb * 2 ** 17)      # 8-byte floats
+    del block
+    return True
+
+
+_KEEPS_FREED_MEMORY = _keep_freed_memory()
 
 import argparse  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 
 import numpy as np  # noqa: E402
+from sklearn.base import clone  # noqa: E402
 from sklearn.datasets import load_digits  # noqa: E402
 from sklearn.exceptions import ConvergenceWarning  # noqa: E402
 from sklearn.preprocessing import StandardScaler  # noqa: E402
@@ -64,8 +108,8 @@ from structpose.learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM,
                                  OneSlackSSVM, SubgradientSSVM)
 from structpose.models import MultiClass, PictorialStructure, make_pictorial_problem  # noqa: E402
 
-C = 0.1
-DIGITS_C = 1.0
+# the objective's C, on both suites (the issue's problems)
+C = 1.0
 # the best objective must be certified to this relative gap (else an untimed run certifies it)
 CERTIFY_TOL = 1e-5
 
@@ -102,15 +146,15 @@ def _time_limited(cls):
     return Limited
 
 
-def learners(model, quick):
+def learners(model):
     tol = 1e-4
-    epochs = 60 if quick else 200
+    epochs = 100_000                                  # the time limit stops them
     out = {}
     for cls in (NSlackSSVM, OneSlackSSVM):
-        for qp in ("osqp", "cvxpy", "dcd"):
+        for qp in ("osqp", "dcd"):
             out[f"{cls.__name__[:-4]}+{qp}"] = _time_limited(cls)(
-                model, C=C, tol=tol, qp_solver=qp)
-    out["DualCD"] = _time_limited(DualCoordinateSSVM)(model, C=C, tol=tol, max_iter=1000,
+                model, C=C, tol=tol, qp_solver=qp, max_iter=epochs)
+    out["DualCD"] = _time_limited(DualCoordinateSSVM)(model, C=C, tol=tol, max_iter=epochs,
                                                       random_state=0)
     out["BCFW"] = _time_limited(FrankWolfeSSVM)(model, C=C, tol=tol, max_iter=epochs,
                                                 random_state=0)
@@ -124,10 +168,19 @@ def learners(model, quick):
 
 
 def fit(learner, X, Y, time_limit):
+    """Fit with a time limit: ``(history, stopped)``.
+
+    An untimed fit of a clone on a few samples comes first, so that numba's
+    compiled kernels are loaded before the clock starts (LinearSVC's times
+    are likewise the best of three).
+    """
     learner.time_limit = time_limit
     stopped = False
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
+        warm = clone(learner).set_params(max_iter=2)
+        warm.snapshots = None
+        warm.fit(learner.model.take(X, np.arange(10)), Y[:10])
         try:
             learner.fit(X, Y)
             history = learner.history_
@@ -138,53 +191,70 @@ def fit(learner, X, Y, time_limit):
     return history, stopped
 
 
-def first_reach(history, target, key):
-    ok = np.flatnonzero(history["primal"] <= target)
-    return history[key][ok[0]] if ok.size else np.nan
+def structured_primal(model, w, X, Y, C):
+    """``0.5 ||w||^2 + C sum_i max(0, max_y' loss + w . psi(x_i, y') - w . psi(x_i, y_i))``.
+
+    Through the model's exact loss-augmented inference (tree DP, tested
+    against brute force), not through any learner: the objective of a
+    reference's weights.
+    """
+    Y_hat = model.batch_loss_augmented_inference(X, Y, w)
+    margins = (model.batch_loss(X, Y, Y_hat) + model.batch_joint_feature(X, Y_hat) @ w
+               - model.batch_joint_feature(X, Y) @ w)
+    return float(0.5 * w @ w + C * np.maximum(margins, 0.0).sum())
 
 
-def run_problem(N, n, quick, time_limit, plot_ax=None):
-    X_all, Y_all, _ = make_pictorial_problem(2 * N, n, random_state=N + n)
-    model = PictorialStructure()
-    take = model.take
-    train, test = np.arange(N), np.arange(N, 2 * N)
-    X, Y, X_test, Y_test = take(X_all, train), Y_all[train], take(X_all, test), Y_all[test]
-    results = {}
-    for name, learner in learners(model, quick).items():
+def run_problem(N, n, time_limit, plot_ax=None):
+    """One tree problem (C, Hamming, no bounds): every learner, dlib, the table."""
+    X, Y, _ = make_pictorial_problem(N, n, random_state=N + n)
+    model = PictorialStructure(min_deformation=None)
+    curves, notes, lower = {}, {}, -np.inf
+    for name, learner in learners(model).items():
         t0 = time.perf_counter()
         history, stopped = fit(learner, X, Y, time_limit)
         wall = time.perf_counter() - t0
-        errors = (np.nan, np.nan)
-        if not stopped:
-            errors = (1 - learner.score(X, Y), 1 - learner.score(X_test, Y_test))
-        results[name] = dict(history=history, stopped=stopped, wall=wall, errors=errors)
+        ok = np.isfinite(history["primal"])
+        curves[name] = (history["time"][ok], history["primal"][ok])
+        notes[name] = stopped
+        dual = history["dual"][np.isfinite(history["dual"])]
+        if dual.size:
+            lower = max(lower, dual.max())
         print(f"  {name:16s} done in {wall:6.1f} s{' (time limit)' if stopped else ''}",
               flush=True)
-    best = min(np.nanmin(r["history"]["primal"]) for r in results.values())
-    print(f"\nN={N}, n={n} candidates, 19 parts, C={C}; best primal {best:.6g}")
-    print(f"{'learner':16s} {'t(1%) s':>9s} {'calls(1%)':>10s} {'t(0.1%) s':>10s} "
-          f"{'calls(0.1%)':>11s} {'iters':>6s} {'final rel.':>10s} {'train err':>9s} "
-          f"{'test err':>8s}")
-    for name, r in results.items():
-        h = r["history"]
-        final = (np.nanmin(h["primal"]) - best) / best
-        row = [first_reach(h, best * (1 + eps), key) for eps in (1e-2, 1e-3)
-               for key in ("time", "oracle_calls")]
-        print(f"{name:16s} {row[0]:9.2f} {row[1]:10.0f} {row[2]:10.2f} {row[3]:11.0f} "
-              f"{len(h['time']):6d} {final:10.2e} {r['errors'][0]:9.3f} {r['errors'][1]:8.3f}"
-              f"{'  (stopped at time limit)' if r['stopped'] else ''}")
+    bound = model.initialize(X, Y)
+    points, stopped, wall = dlib_points(
+        lambda dlib: _DlibProblem(dlib, bound, X, Y, C, time_limit),
+        lambda w: structured_primal(bound, w, X, Y, C))
+    if points is None:
+        print("  dlib             not installed (pip install dlib-bin): skipped")
+    else:
+        curves["dlib"] = tuple(np.array(points).T)
+        notes["dlib"] = stopped
+        print(f"  {'dlib':16s} done in {wall:6.1f} s{' (time limit)' if stopped else ''}",
+              flush=True)
+    best = min(c[1].min() for c in curves.values())
+    print(f"\nN={N}, n={n} candidates, 19 parts, C={C}, Hamming loss, no bounds; best objective "
+          f"{best:.8g}, best lower bound {lower:.8g} (the learners' duals): the optimum is "
+          f"within {(best - lower) / best:.1e} of the best objective")
+    print(f"{'learner':16s} {'t(1%) s':>8s} {'t(0.1%) s':>9s} {'final rel.':>10s} "
+          f"{'points':>6s}")
+    for name, (times, objectives) in curves.items():
+        reach = [_first_time(times, objectives, best * (1 + eps)) for eps in (1e-2, 1e-3)]
+        reach = [f"{r:.2f}" if np.isfinite(r) else "-" for r in reach]
+        final = (objectives.min() - best) / best
+        print(f"{name:16s} {reach[0]:>8s} {reach[1]:>9s} {final:10.1e} {len(times):6d}"
+              f"{'  (time limit)' if notes[name] else ''}")
         if plot_ax is not None:
-            ok = np.isfinite(h["primal"])
-            sub = np.maximum((h["primal"][ok] - best) / best, 1e-7)
-            plot_ax.semilogy(h["time"][ok], sub, label=name,
-                             linestyle="--" if name.startswith("NSlack") else "-")
+            sub = np.maximum((np.minimum.accumulate(objectives) - best) / best, 1e-7)
+            style = dict(marker="o", ms=2) if name == "dlib" else {}
+            plot_ax.loglog(np.maximum(times, 1e-3), sub, label=name, **style)
     if plot_ax is not None:
         plot_ax.set_title(f"N={N}, n={n}")
-        plot_ax.set_xlabel("time (s)")
-        plot_ax.set_ylabel("(primal - best) / best")
+        plot_ax.set_xlabel("time (s, log scale)")
+        plot_ax.set_ylabel("(objective - best) / best")
         plot_ax.axhline(1e-3, color="grey", lw=0.5)
         plot_ax.axhline(1e-2, color="grey", lw=0.5)
-    return results
+    return curves
 
 
 def scaling(sizes, n, time_limit):
@@ -200,7 +270,7 @@ def scaling(sizes, n, time_limit):
             learner = _time_limited(OneSlackSSVM)(model, C=C, tol=1e-4, n_jobs=n_jobs)
             history, _ = fit(learner, X, Y, time_limit)
             best = np.nanmin(history["primal"])
-            row.append(first_reach(history, best * 1.001, "time"))
+            row.append(_first_time(history["time"], history["primal"], best * 1.001))
         for n_jobs in (1, 2):
             learner = OneSlackSSVM(model, C=C, max_iter=1, n_jobs=n_jobs)
             with warnings.catch_warnings():
@@ -253,13 +323,13 @@ def digits_learners(model):
     fw, one, n_slack, sgd, dcd = (_time_limited(cls) for cls in (
         FrankWolfeSSVM, OneSlackSSVM, NSlackSSVM, SubgradientSSVM, DualCoordinateSSVM))
     return {
-        "DualCD": dcd(model, C=DIGITS_C, tol=1e-6, max_iter=many, random_state=0),
-        "BCFW": fw(model, C=DIGITS_C, tol=1e-6, max_iter=many, random_state=0),
-        "BCFW-classic": fw(model, C=DIGITS_C, tol=1e-6, max_iter=many, sampling="perm",
+        "DualCD": dcd(model, C=C, tol=1e-6, max_iter=many, random_state=0),
+        "BCFW": fw(model, C=C, tol=1e-6, max_iter=many, random_state=0),
+        "BCFW-classic": fw(model, C=C, tol=1e-6, max_iter=many, sampling="perm",
                            cache_size=0, averaging=True, random_state=0),
-        "OneSlack+osqp": one(model, C=DIGITS_C, tol=1e-6, max_iter=many),
-        "NSlack+osqp": n_slack(model, C=DIGITS_C, tol=1e-6, max_iter=many),
-        "SGD": sgd(model, C=DIGITS_C, tol=1e-6, max_iter=many, random_state=0),
+        "OneSlack+osqp": one(model, C=C, tol=1e-6, max_iter=many),
+        "NSlack+osqp": n_slack(model, C=C, tol=1e-6, max_iter=many),
+        "SGD": sgd(model, C=C, tol=1e-6, max_iter=many, random_state=0),
     }
 
 
@@ -269,52 +339,55 @@ def linear_svc_points(X, y, tols=(1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7), rep
     for tol in tols:
         times = []
         for _ in range(repeats):
-            svc = LinearSVC(multi_class="crammer_singer", fit_intercept=False, C=DIGITS_C,
+            svc = LinearSVC(multi_class="crammer_singer", fit_intercept=False, C=C,
                             tol=tol, max_iter=1_000_000)
             start = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 svc.fit(X, y)
             times.append(time.perf_counter() - start)
-        points.append((min(times), crammer_singer_primal(svc.coef_, X, y, DIGITS_C)))
+        points.append((min(times), crammer_singer_primal(svc.coef_, X, y, C)))
     return points
 
 
-class _DlibCrammerSinger:
-    """The digits problem in dlib's Python structural SVM interface.
+class _DlibProblem:
+    """A structpose model's problem in dlib's Python structural SVM interface.
 
     dlib minimises ``0.5 ||w||^2 + C' R(w)`` with the risk ``R`` averaged
     over the samples (``structural_svm_problem::get_risk``), so ``C' = C n``
     is our objective. It stops when the risk gap falls below ``epsilon``, in
     units of the averaged risk: ``epsilon = 1e-6`` is an objective gap of
-    ``C n 1e-6`` (about 1e-4 relative here); the time limit stops it first.
-    The joint features of every (sample, class) are built once, as dlib
-    vectors, inside the timed region. ``w`` (as ``W``, the per-class rows) is
-    converted once per oracle pass and recorded with the time; a pass is
-    detected by the sample index restarting or a change at a few probe
-    coordinates of ``w`` (dlib's label cache skips some samples' calls).
+    ``C n 1e-6``; the time limit usually stops it first. Its separation
+    oracle is the model's exact loss-augmented inference; the joint features
+    it returns are converted to dlib vectors once per (sample, label) and
+    cached, inside the timed region. ``w`` is recorded with the time once per
+    oracle pass; a pass is detected by the sample index restarting or a
+    change at a few probe coordinates of ``w`` (dlib's label cache skips
+    some samples' calls).
     """
 
-    def __init__(self, dlib, X, y, n_classes, time_limit):
+    def __init__(self, dlib, model, X, Y, C, time_limit):
         self.t0 = time.perf_counter()
-        n, d = X.shape
-        self.num_samples, self.num_dimensions = n, n_classes * d
-        self.C = DIGITS_C * n
+        n = model.n_samples(X)
+        self.num_samples, self.num_dimensions = n, model.size_joint_feature
+        self.C = C * n
         self.epsilon = 1e-6
         self.max_cache_size = 10
-        self._X, self._y, self._n_classes, self._time_limit = X, y, n_classes, time_limit
-        blocks = np.zeros((n_classes, n_classes * d))
-        self._psi = []
-        for x in X:
-            for c in range(n_classes):
-                blocks[c, c * d:(c + 1) * d] = x
-            self._psi.append([dlib.vector(row.tolist()) for row in blocks])
-        self._probe = np.random.RandomState(0).choice(n_classes * d, 8, replace=False).tolist()
-        self._probe_values, self._last_idx, self._W = None, n, None
+        self._dlib, self._model, self._X, self._Y = dlib, model, X, np.asarray(Y)
+        self._time_limit = time_limit
+        self._truth = [self._vector(i, self._Y[i]) for i in range(n)]
+        self._probe = np.random.RandomState(0).choice(
+            self.num_dimensions, min(8, self.num_dimensions), replace=False).tolist()
+        self._probe_values, self._last_idx, self._w = None, n, None
+        self._vectors = {}
         self.snapshots = []
 
+    def _vector(self, idx, y):
+        x = self._model.take(self._X, idx)
+        return self._dlib.vector(self._model.joint_feature(x, y).tolist())
+
     def get_truth_joint_feature_vector(self, idx):
-        return self._psi[idx][self._y[idx]]
+        return self._truth[idx]
 
     def separation_oracle(self, idx, current_solution):
         probe = [current_solution[j] for j in self._probe]
@@ -322,36 +395,41 @@ class _DlibCrammerSinger:
             elapsed = time.perf_counter() - self.t0
             if elapsed > self._time_limit:
                 raise _OutOfTime
-            self._W = np.array(current_solution).reshape(self._n_classes, -1)
+            self._w = np.array(current_solution)
             self._probe_values = probe
-            self.snapshots.append((elapsed, self._W.copy()))
+            self.snapshots.append((elapsed, self._w.copy()))
         self._last_idx = idx
-        scores = self._W @ self._X[idx] + 1.0
-        scores[self._y[idx]] -= 1.0
-        c = int(np.argmax(scores))
-        return float(c != self._y[idx]), self._psi[idx][c]
+        x, y = self._model.take(self._X, idx), self._Y[idx]
+        y_hat = self._model.loss_augmented_inference(x, y, self._w)
+        key = (idx, np.asarray(y_hat).tobytes())
+        if key not in self._vectors:
+            self._vectors[key] = self._vector(idx, y_hat)
+        return self._model.task_loss(x, y, y_hat), self._vectors[key]
 
 
-def dlib_points(X, y, n_classes, time_limit):
-    """``(seconds, objective)`` along dlib's iterates (None without dlib), stopped, wall."""
+def dlib_points(make_problem, primal):
+    """``(seconds, objective)`` along dlib's iterates (None without dlib), stopped, wall.
+
+    ``make_problem(dlib)`` builds the problem (its clock starts there);
+    ``primal(w)`` is the objective of dlib's weights.
+    """
     try:
         import dlib
     except ImportError:
         return None, False, 0.0
-    problem = _DlibCrammerSinger(dlib, X, y, n_classes, time_limit)
+    problem = make_problem(dlib)
     stopped = False
     try:
         w = dlib.solve_structural_svm_problem(problem)
-        final = [(time.perf_counter() - problem.t0, np.array(w).reshape(n_classes, -1))]
+        final = [(time.perf_counter() - problem.t0, np.array(w))]
     except _OutOfTime:
         stopped, final = True, []
     wall = time.perf_counter() - problem.t0
-    return [(t, crammer_singer_primal(W, X, y, DIGITS_C))
-            for t, W in problem.snapshots + final], stopped, wall
+    return [(t, primal(w)) for t, w in problem.snapshots + final], stopped, wall
 
 
 def _first_time(times, objectives, target):
-    ok = np.flatnonzero(np.minimum.accumulate(objectives) <= target)
+    ok = np.flatnonzero(np.fmin.accumulate(objectives) <= target)
     return times[ok[0]] if ok.size else np.nan
 
 
@@ -359,7 +437,7 @@ def run_digits(time_limit, out):
     X, y = load_digits(return_X_y=True)
     X = StandardScaler().fit_transform(X)
     model = MultiClass(10)
-    print(f"\ndigits: {X.shape[0]} x {X.shape[1]}, standardised, 10 classes, C={DIGITS_C}; "
+    print(f"\ndigits: {X.shape[0]} x {X.shape[1]}, standardised, 10 classes, C={C}; "
           f"time limit {time_limit:.0f} s per learner")
     curves, notes, lower = {}, {}, -np.inf
     for name, learner in digits_learners(model).items():
@@ -371,7 +449,7 @@ def run_digits(time_limit, out):
         bound_model = model.initialize(X, y)
         times = np.array([t for t, _ in snapshots])
         objectives = np.array([crammer_singer_primal(class_weights(bound_model, w), X, y,
-                                                     DIGITS_C) for _, w in snapshots])
+                                                     C) for _, w in snapshots])
         # the learner's own best primal against the independent one
         own = np.nanmin(history["primal"])
         disagreement = abs(own - objectives.min()) / objectives.min()
@@ -390,7 +468,10 @@ def run_digits(time_limit, out):
     notes["LinearSVC"] = ("-", False)
     print(f"  {'LinearSVC':14s} done in {time.perf_counter() - start:6.1f} s, "
           f"tol 1e-1 ... 1e-7", flush=True)
-    points, stopped, wall = dlib_points(X, y, model.n_classes, time_limit)
+    bound = model.initialize(X, y)
+    points, stopped, wall = dlib_points(
+        lambda dlib: _DlibProblem(dlib, bound, X, y, C, time_limit),
+        lambda w: crammer_singer_primal(class_weights(bound, w), X, y, C))
     if points is None:
         print("  dlib           not installed (pip install dlib-bin): skipped")
     else:
@@ -407,11 +488,11 @@ def run_digits(time_limit, out):
         start = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            reference = NSlackSSVM(model, C=DIGITS_C, tol=CERTIFY_TOL).fit(X, y)
+            reference = NSlackSSVM(model, C=C, tol=CERTIFY_TOL).fit(X, y)
         dual = reference.history_["dual"]
         lower = max(lower, np.nanmax(dual) if np.isfinite(dual).any() else -np.inf)
         value = crammer_singer_primal(class_weights(reference.model_, reference.coef_), X, y,
-                                      DIGITS_C)
+                                      C)
         if value < best:
             best, best_name = value, "untimed NSlack+osqp"
         certifier = (f"; lower bound from an untimed NSlackSSVM(tol={CERTIFY_TOL:g}) run, "
@@ -445,7 +526,7 @@ def run_digits(time_limit, out):
     ax.axhline(1e-3, color="grey", lw=0.5)
     ax.set_xlabel("time (s, log scale)")
     ax.set_ylabel("(objective - best) / best")
-    ax.set_title(f"Crammer-Singer SVM on digits, C={DIGITS_C}")
+    ax.set_title(f"Crammer-Singer SVM on digits, C={C}")
     ax.legend(fontsize=7)
     fig.tight_layout()
     path = os.path.join(out, "bench_solvers_digits.png")
@@ -463,10 +544,11 @@ def main():
     parser.add_argument("--out", default="/tmp", help="folder for the PNGs")
     parser.add_argument("--time-limit", type=float, default=None,
                         help="seconds per learner (default 20 for digits; pictorial 20 "
-                             "quick, 120 full)")
+                             "quick, 60 full)")
     args = parser.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    print(f"machine: {os.cpu_count()} CPUs (shared); BLAS threads 1")
+    print(f"machine: {os.cpu_count()} CPUs (shared); BLAS threads 1; freed memory kept in the "
+          f"process (glibc mallopt): {'yes' if _KEEPS_FREED_MEMORY else 'no'}")
     with threadpool_limits(1):
         if args.suite in ("digits", "all"):
             run_digits(args.time_limit or 20.0, args.out)
@@ -475,7 +557,7 @@ def main():
 
 
 def run_pictorial(args):
-    time_limit = args.time_limit or (20.0 if args.quick else 120.0)
+    time_limit = args.time_limit or (20.0 if args.quick else 60.0)
     problems = [(60, 16)] if args.quick else [(100, 25), (400, 64)]
     import matplotlib
 
@@ -486,7 +568,7 @@ def run_pictorial(args):
     print(f"pictorial: time limit {time_limit:.0f} s/learner")
     for (N, n), ax in zip(problems, axes[0]):
         print(f"\nproblem N={N}, n={n}")
-        run_problem(N, n, args.quick, time_limit, ax)
+        run_problem(N, n, time_limit, ax)
     axes[0, -1].legend(fontsize=7)
     fig.tight_layout()
     path = os.path.join(args.out, "bench_solvers.png")
