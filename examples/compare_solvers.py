@@ -11,7 +11,8 @@ import warnings
 
 from sklearn.exceptions import ConvergenceWarning
 
-from structpose.learners import FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM, SubgradientSSVM
+from structpose.learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
+                                 SubgradientSSVM)
 from structpose.models import PictorialStructure, make_pictorial_problem
 
 X, Y, _ = make_pictorial_problem(100, n_candidates=25, random_state=0)
@@ -19,6 +20,7 @@ X_test, Y_test, _ = make_pictorial_problem(100, n_candidates=25, random_state=1)
 model = PictorialStructure()
 
 learners = {
+    "dual coordinate": DualCoordinateSSVM(model, C=1.0, random_state=0),
     "1-slack (osqp)": OneSlackSSVM(model, C=1.0, qp_solver="osqp"),
     "1-slack (dcd)": OneSlackSSVM(model, C=1.0, qp_solver="dcd"),
     "n-slack (osqp)": NSlackSSVM(model, C=1.0, qp_solver="osqp"),
