@@ -1,0 +1,68 @@
+"""Distinct training images against epochs at a fixed FCN budget (issue 14, lever 3).
+
+``PartProposer(random_state=0)`` is trained on the first N images of one
+rendered folder (normal difficulty, seed 100; ``render_dataset`` writes it
+once, sample i the same whatever N) for ``--budget / N`` epochs, so every
+run sees the same number of images, the demo's 20 epochs x 1,000. Each is
+scored by its flip-averaged heat-map arg-max on the validation set (200 hard
+images, seed 12345): PDJ at 0.05-0.20, the average, the share of gross errors
+(> 0.2 torso diameters) and the fit time.
+
+Usage::
+
+    python benchmarks/bench_training_data.py --data-dir /tmp/bench/d20k    # about 15 min
+    python benchmarks/bench_training_data.py --data-dir /tmp/bench/d20k --sizes 1000 20000
+"""
+
+import argparse
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from sklearn.exceptions import ConvergenceWarning
+
+from structpose import PartProposer
+from structpose.datasets import NpyDataset, make_depth_poses, render_dataset
+from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data-dir", required=True, help="the rendered folder (made if absent)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000, 10000, 20000])
+    parser.add_argument("--budget", type=int, default=20000, help="images seen per run")
+    args = parser.parse_args()
+    if any(args.budget % n for n in args.sizes):
+        parser.error("every size must divide --budget")
+
+    folder = Path(args.data_dir)
+    if (folder / "joints.npy").exists():
+        data = NpyDataset(folder)
+    else:
+        start = time.perf_counter()
+        data = render_dataset(folder, max(args.sizes), random_state=100, n_jobs=2, verbose=1)
+        print(f"rendered {len(data)} images in {time.perf_counter() - start:.0f} s")
+    if len(data) < max(args.sizes):
+        parser.error(f"{folder} holds {len(data)} images, fewer than {max(args.sizes)}")
+    X_val, y_val = make_depth_poses(200, difficulty="hard", random_state=12345)
+
+    print(f"{'images x epochs':>16s} {'PDJ@.05':>7s} {'@.10':>6s} {'@.15':>6s} {'@.20':>6s} "
+          f"{'avg':>6s} {'gross':>6s} {'fit s':>6s}")
+    for n in args.sizes:
+        epochs = args.budget // n
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            # one or two epochs end with the validation loss still falling: expected here
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            proposer = PartProposer(n_epochs=epochs, random_state=0).fit(data[:n])
+        seconds = time.perf_counter() - start
+        pred = proposer.predict(X_val)
+        pdj = 100 * pdj_curve(y_val, pred, PAPER_THRESHOLDS)[1]
+        gross = 100 * np.mean(normalised_errors(y_val, pred) > 0.2)
+        print(f"{f'{n} x {epochs}':>16s} {pdj[0]:7.1f} {pdj[1]:6.1f} {pdj[2]:6.1f} {pdj[3]:6.1f} "
+              f"{pdj.mean():6.2f} {gross:5.1f}% {seconds:6.0f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
