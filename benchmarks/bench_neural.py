@@ -107,8 +107,7 @@ def main():
         stopped = "early stopping"
     else:
         stopped = "all epochs" + (", ConvergenceWarning" if caught else ", settled")
-    with Timer() as t_train_prop:
-        train_proposals = proposer.transform(X)
+    train_proposals = proposer.transform(X)
     with Timer() as t_heat:
         proposer.predict_heatmaps(X_test)
     with Timer() as t_prop:
