@@ -186,8 +186,9 @@ def _insert(pool, rows, gram, losses, alpha, age, samples, new_planes, new_losse
         rows = np.concatenate([rows, np.full((len(rows), m), -1, dtype=rows.dtype)], axis=1)
         losses, alpha, age = (np.concatenate([a, np.zeros_like(a)], axis=1)
                               for a in (losses, alpha, age))
-        gram = np.zeros(rows.shape + rows.shape[1:])
-        _gram_rows(pool, rows, np.arange(len(rows)), gram)
+        grown = np.zeros(rows.shape + rows.shape[1:])
+        grown[:, :m, :m] = gram         # the held planes' products stay as they were
+        gram = grown
     used = np.zeros(len(pool), dtype=bool)
     used[rows[rows >= 0]] = True
     free = np.flatnonzero(~used)
