@@ -81,7 +81,8 @@ def _keep_freed_memory(prefault_mb=1024):
     if not hasattr(libc, "mallopt"):
         return False
     m_trim_threshold, m_mmap_threshold = -1, -3
-    if not (libc.mallopt(m_mmap_threshold, 2 ** 30) and libc.mallopt(m_trim_threshold, 2 ** 31 - 1)):
+    if not (libc.mallopt(m_mmap_threshold, 2 ** 30)
+            and libc.mallopt(m_trim_threshold, 2 ** 31 - 1)):
         return False
     import numpy
 

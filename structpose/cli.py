@@ -73,8 +73,8 @@ def _run_render(args):
     from .datasets import render_dataset
 
     data = render_dataset(args.out, args.n_samples, difficulty=_difficulty(args.difficulty),
-                          bodies=args.bodies, random_state=args.seed, n_jobs=args.n_jobs, overwrite=args.force,
-                          verbose=1)
+                          bodies=args.bodies, random_state=args.seed, n_jobs=args.n_jobs,
+                          overwrite=args.force, verbose=1)
     print(f"wrote {len(data)} images of {data.image_shape[0]}x{data.image_shape[1]} to "
           f"{args.out} (train on it with --data npy:{args.out})")
 

@@ -41,7 +41,8 @@ def test_multiclass_loss_augmented_inference_is_the_brute_force_argmax():
     w = rng.randn(model.size_joint_feature)
     Y_hat = model.batch_loss_augmented_inference(X, Y, w)
     for i in range(20):
-        values = [model.task_loss(X[i], Y[i], c) + w @ model.joint_feature(X[i], c) for c in range(5)]
+        values = [model.task_loss(X[i], Y[i], c) + w @ model.joint_feature(X[i], c)
+                  for c in range(5)]
         assert Y_hat[i] == int(np.argmax(values))
     np.testing.assert_array_equal(model.batch_inference(X, w),
                                   np.argmax(X @ w.reshape(5, 4).T, axis=1))
