@@ -205,6 +205,42 @@ def structured_primal(model, w, X, Y, C):
     return float(0.5 * w @ w + C * np.maximum(margins, 0.0).sum())
 
 
+def reach_table(curves, best, stopped, *, width, own=None):
+    """Print, per curve, the seconds to 1 % and 0.1 % above ``best``, its lowest
+    objective relative to ``best`` and its number of points.
+
+    ``curves`` maps names to ``(times, objectives)``; ``stopped`` names to
+    whether the time limit stopped the run; ``own``, where given, names to a
+    further column (a learner's own best primal against the recomputed one).
+    """
+    header = (f"{'learner':{width}s} {'t(1%) s':>8s} {'t(0.1%) s':>9s} {'final rel.':>10s} "
+              f"{'points':>6s}")
+    print(header + (f" {'own vs indep.':>13s}" if own is not None else ""))
+    for name, (times, objectives) in curves.items():
+        reach = [_first_time(times, objectives, best * (1 + eps)) for eps in (1e-2, 1e-3)]
+        reach = [f"{r:.2f}" if np.isfinite(r) else "-" for r in reach]
+        final = (objectives.min() - best) / best
+        extra = f" {own[name]:>13s}" if own is not None else ""
+        print(f"{name:{width}s} {reach[0]:>8s} {reach[1]:>9s} {final:10.1e} {len(times):6d}"
+              f"{extra}{'  (time limit)' if stopped[name] else ''}")
+
+
+def plot_suboptimality(ax, curves, best, *, references, floor, marker_size):
+    """Running-best ``(objective - best) / best`` against time, log-log, on ``ax``.
+
+    ``references`` are drawn with markers (their points are separate fits or
+    sampled iterates); suboptimalities below ``floor`` are drawn at it.
+    """
+    for name, (times, objectives) in curves.items():
+        sub = np.maximum((np.minimum.accumulate(objectives) - best) / best, floor)
+        style = dict(marker="o", ms=marker_size) if name in references else {}
+        ax.loglog(np.maximum(times, 1e-3), sub, label=name, **style)
+    ax.axhline(1e-2, color="grey", lw=0.5)
+    ax.axhline(1e-3, color="grey", lw=0.5)
+    ax.set_xlabel("time (s, log scale)")
+    ax.set_ylabel("(objective - best) / best")
+
+
 def run_problem(N, n, time_limit, plot_ax=None):
     """One tree problem (C, Hamming, no bounds): every learner, dlib, the table."""
     X, Y, _ = make_pictorial_problem(N, n, random_state=N + n)
@@ -237,24 +273,10 @@ def run_problem(N, n, time_limit, plot_ax=None):
     print(f"\nN={N}, n={n} candidates, 19 parts, C={C}, Hamming loss, no bounds; best objective "
           f"{best:.8g}, best lower bound {lower:.8g} (the learners' duals): the optimum is "
           f"within {(best - lower) / best:.1e} of the best objective")
-    print(f"{'learner':16s} {'t(1%) s':>8s} {'t(0.1%) s':>9s} {'final rel.':>10s} "
-          f"{'points':>6s}")
-    for name, (times, objectives) in curves.items():
-        reach = [_first_time(times, objectives, best * (1 + eps)) for eps in (1e-2, 1e-3)]
-        reach = [f"{r:.2f}" if np.isfinite(r) else "-" for r in reach]
-        final = (objectives.min() - best) / best
-        print(f"{name:16s} {reach[0]:>8s} {reach[1]:>9s} {final:10.1e} {len(times):6d}"
-              f"{'  (time limit)' if notes[name] else ''}")
-        if plot_ax is not None:
-            sub = np.maximum((np.minimum.accumulate(objectives) - best) / best, 1e-7)
-            style = dict(marker="o", ms=2) if name == "dlib" else {}
-            plot_ax.loglog(np.maximum(times, 1e-3), sub, label=name, **style)
+    reach_table(curves, best, notes, width=16)
     if plot_ax is not None:
+        plot_suboptimality(plot_ax, curves, best, references=("dlib",), floor=1e-7, marker_size=2)
         plot_ax.set_title(f"N={N}, n={n}")
-        plot_ax.set_xlabel("time (s, log scale)")
-        plot_ax.set_ylabel("(objective - best) / best")
-        plot_ax.axhline(1e-3, color="grey", lw=0.5)
-        plot_ax.axhline(1e-2, color="grey", lw=0.5)
     return curves
 
 
@@ -440,7 +462,7 @@ def run_digits(time_limit, out):
     model = MultiClass(10)
     print(f"\ndigits: {X.shape[0]} x {X.shape[1]}, standardised, 10 classes, C={C}; "
           f"time limit {time_limit:.0f} s per learner")
-    curves, notes, lower = {}, {}, -np.inf
+    curves, notes, own, lower = {}, {}, {}, -np.inf
     for name, learner in digits_learners(model).items():
         learner.snapshots = []
         start = time.perf_counter()
@@ -452,13 +474,13 @@ def run_digits(time_limit, out):
         objectives = np.array([crammer_singer_primal(class_weights(bound_model, w), X, y,
                                                      C) for _, w in snapshots])
         # the learner's own best primal against the independent one
-        own = np.nanmin(history["primal"])
-        disagreement = abs(own - objectives.min()) / objectives.min()
+        own_best = np.nanmin(history["primal"])
+        disagreement = abs(own_best - objectives.min()) / objectives.min()
         dual = history["dual"][np.isfinite(history["dual"])]
         if dual.size:
             lower = max(lower, dual.max())
         curves[name] = (times, objectives)
-        notes[name] = (f"{disagreement:.0e}", stopped)
+        own[name], notes[name] = f"{disagreement:.0e}", stopped
         print(f"  {name:14s} done in {wall:6.1f} s, {len(times)} evaluated points"
               f"{' (time limit)' if stopped else ''}", flush=True)
     start = time.perf_counter()
@@ -466,7 +488,7 @@ def run_digits(time_limit, out):
     t, obj = np.array(points).T
     order = np.argsort(t)
     curves["LinearSVC"] = (t[order], obj[order])
-    notes["LinearSVC"] = ("-", False)
+    own["LinearSVC"], notes["LinearSVC"] = "-", False
     print(f"  {'LinearSVC':14s} done in {time.perf_counter() - start:6.1f} s, "
           f"tol 1e-1 ... 1e-7", flush=True)
     bound = model.initialize(X, y)
@@ -477,7 +499,7 @@ def run_digits(time_limit, out):
         print("  dlib           not installed (pip install dlib-bin): skipped")
     else:
         curves["dlib"] = tuple(np.array(points).T)
-        notes["dlib"] = ("-", stopped)
+        own["dlib"], notes["dlib"] = "-", stopped
         print(f"  {'dlib':14s} done in {wall:6.1f} s, {len(points)} "
               f"evaluated points{' (time limit)' if stopped else ''}", flush=True)
 
@@ -501,15 +523,7 @@ def run_digits(time_limit, out):
     print(f"\nbest objective {best:.8g} ({best_name}); best lower bound {lower:.8g} "
           f"(the learners' duals{certifier}): the optimum is within {(best - lower) / best:.1e} "
           "of the best objective")
-    print(f"{'learner':14s} {'t(1%) s':>8s} {'t(0.1%) s':>9s} {'final rel.':>10s} "
-          f"{'points':>6s} {'own vs indep.':>13s}")
-    for name, (times, objectives) in curves.items():
-        reach = [_first_time(times, objectives, best * (1 + eps)) for eps in (1e-2, 1e-3)]
-        final = (objectives.min() - best) / best
-        own, stopped = notes[name]
-        reach = [f"{r:.2f}" if np.isfinite(r) else "-" for r in reach]
-        print(f"{name:14s} {reach[0]:>8s} {reach[1]:>9s} {final:10.1e} {len(times):6d} "
-              f"{own:>13s}{'  (time limit)' if stopped else ''}")
+    reach_table(curves, best, notes, width=14, own=own)
     print("-: not reached; final rel.: lowest objective reached, relative to the best; "
           "own vs indep.: a learner's own best primal against the one recomputed here")
 
@@ -519,14 +533,8 @@ def run_digits(time_limit, out):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name, (times, objectives) in curves.items():
-        sub = np.maximum((np.minimum.accumulate(objectives) - best) / best, 1e-8)
-        style = dict(marker="o", ms=3) if name in ("LinearSVC", "dlib") else {}
-        ax.loglog(np.maximum(times, 1e-3), sub, label=name, **style)
-    ax.axhline(1e-2, color="grey", lw=0.5)
-    ax.axhline(1e-3, color="grey", lw=0.5)
-    ax.set_xlabel("time (s, log scale)")
-    ax.set_ylabel("(objective - best) / best")
+    plot_suboptimality(ax, curves, best, references=("LinearSVC", "dlib"), floor=1e-8,
+                       marker_size=3)
     ax.set_title(f"Crammer-Singer SVM on digits, C={C}")
     ax.legend(fontsize=7)
     fig.tight_layout()
