@@ -293,10 +293,13 @@ class BaseSSVM(BaseEstimator):
             ``loss_i - dpsi_i . w``.
         """
         model = self.model_
-        if idx is None:
+        every = idx is None
+        if every:
             idx = np.arange(model.n_samples(Y))
         n_chunks = min(len(idx), max(1, joblib.effective_n_jobs(self.n_jobs)))
         self.n_oracle_calls_ += len(idx)
+        if n_chunks == 1 and every:     # no copies of the data
+            return _oracle_chunk(model, X, Y, w, psi_true)
         chunks = np.array_split(idx, n_chunks)
         if n_chunks == 1:
             return _oracle_chunk(model, model.take(X, idx), model.take(Y, idx), w,
