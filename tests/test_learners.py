@@ -118,6 +118,82 @@ def test_warm_start_on_the_same_data_needs_one_certification(multiclass_data, cl
     np.testing.assert_allclose(learner.coef_, first, rtol=1e-6, atol=1e-9)
 
 
+def _check_pool(index, value, planes, rows, rng):
+    """The pool's planes, Gram matrices, sums, moves and gradients against dense algebra."""
+    from structpose.learners import dual_cd
+
+    n, m = rows.shape
+    d = planes.shape[1]
+    dense = np.zeros_like(planes)
+    np.add.at(dense, (np.arange(len(planes))[:, None], index), value)
+    np.testing.assert_array_equal(dense, planes)
+    gram = np.zeros((n, m, m))
+    dual_cd._gram_rows(index, value, rows, np.arange(n), np.zeros(d), gram)
+    for i in range(n):
+        live = np.flatnonzero(rows[i] >= 0)
+        held = rows[i, live]
+        np.testing.assert_allclose(gram[i][np.ix_(live, live)], planes[held] @ planes[held].T,
+                                   rtol=1e-12, atol=1e-12)
+    alpha = rng.rand(n, m)
+    held = rows >= 0
+    v = dual_cd._sum_planes(index, value, rows, alpha, d)
+    np.testing.assert_allclose(v, alpha[held] @ planes[rows[held]], rtol=1e-12, atol=1e-12)
+    lb = np.where(rng.rand(d) < 0.5, 0.0, -np.inf)
+    w = np.maximum(v, lb)
+    dual_cd._move(v, w, lb, 0.7, index[5], value[5])
+    expected = alpha[held] @ planes[rows[held]] + 0.7 * planes[5]
+    np.testing.assert_allclose(v, expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(w, np.maximum(expected, lb), rtol=1e-12, atol=1e-12)
+    g, losses = np.zeros(m), rng.rand(m)
+    top = dual_cd._gradient(index, value, rows[3], losses, w, g)
+    live = rows[3] >= 0
+    np.testing.assert_allclose(g[live], losses[live] - planes[rows[3, live]] @ w, rtol=1e-12,
+                               atol=1e-12)
+    assert top == pytest.approx(max(0.0, g[live].max()))
+
+
+def test_dual_coordinate_pool_holds_the_planes_exactly():
+    """The plane pool, sparse (widening as planes get more nonzeros) and then dense."""
+    from structpose.learners import dual_cd
+
+    rng = np.random.RandomState(0)
+    d, n, m = 40, 4, 3
+    planes = rng.randn(n * m, d) * (rng.rand(n * m, d) < 0.15)
+    planes[0] = 0.0                                     # an all-zero plane
+    planes[1] = rng.randn(d)                            # a dense one, stored last
+    order = np.argsort(np.count_nonzero(planes, axis=1)[2:]) + 2
+    rows = np.arange(n * m).reshape(n, m)
+    rows[2, 1] = -1                                     # an empty slot
+    index, value = np.zeros((n * m, 1), dtype=np.int32), np.zeros((n * m, 1))
+    stored = np.zeros_like(planes)
+    widths = []
+    for chunk in (order[:5], order[5:], np.array([0, 1])):
+        index, value = dual_cd._store(index, value, chunk, planes[chunk])
+        stored[chunk] = planes[chunk]
+        widths.append(index.shape[1])
+        _check_pool(index, value, stored, rows, rng)
+    assert widths[0] < widths[1] < d / 2 and widths[2] == d
+
+
+def test_dual_coordinate_relabels_its_planes_exactly(pictorial_data):
+    """A warm start on moved labels gives the same planes as storing the moved ones."""
+    X, Y = pictorial_data
+    learner = DualCoordinateSSVM(PictorialStructure(), C=0.1, random_state=0).fit(X, Y)
+    state = learner.solver_state_
+    shift = np.random.RandomState(1).randn(*state.psi_true.shape)
+    moved = learner._relabel(state.dual, shift)
+    sample, slot = np.nonzero(state.dual["rows"] >= 0)
+
+    def dense(dual):
+        at = dual["rows"][sample, slot]
+        out = np.zeros((len(at), shift.shape[1]))
+        np.add.at(out, (np.arange(len(at))[:, None], dual["index"][at]), dual["value"][at])
+        return out
+
+    np.testing.assert_allclose(dense(moved), dense(state.dual) + shift[sample], rtol=1e-12,
+                               atol=1e-12)
+
+
 def test_warm_start_along_a_c_path_keeps_the_solution_exact(multiclass_data):
     X, y = multiclass_data
     path = OneSlackSSVM(MultiClass(3), C=0.1, warm_start=True).fit(X, y)

@@ -34,7 +34,11 @@ the working-set gap finds it violated (liblinear's shrinking), and labels
 whose dual stayed zero for ``inactive_window`` oracle passes leave the
 working set; they come back through the oracle when they are violated
 again. The planes live in one pool of rows, reused as labels leave, so the
-memory follows the live working sets, not their largest size.
+memory follows the live working sets, not their largest size. Each row holds
+a plane's nonzero coordinates (indices and values, padded with zero values
+to the pool's width): a plane differs from zero only where the two labels'
+features differ (two of the ten class blocks for a multi-class model), so
+the products, moves and memory cost its nonzeros, not ``d``.
 """
 
 import numba
@@ -49,9 +53,6 @@ __all__ = ["DualCoordinateSSVM"]
 # the working-set problem is solved until its gap is this fraction of the gap
 # certified by the last oracle pass: tighter costs sweeps, looser costs passes
 _INNER_FRACTION = 0.1
-# sweeps between two exact checks of the working-set gap, once past the first
-# checks at sweeps 1, 2, 4 and 8: a check costs about one sweep over every sample
-_CHECK_PERIOD = 16
 # sweeps between two exact checks of the working-set gap, once past the first
 # checks at sweeps 1, 2, 4 and 8: a check costs about one sweep over every sample
 _CHECK_PERIOD = 16
@@ -104,25 +105,30 @@ class DualCoordinateSSVM(BaseSSVM):
             check_positive(self.inactive_window, "inactive_window", integer=True)
 
     def _relabel(self, dual, shift):
-        pool = dual["pool"].copy()
+        index, value = dual["index"], dual["value"]
         sample, slot = np.nonzero(dual["rows"] >= 0)
-        pool[dual["rows"][sample, slot]] += shift[sample]
-        return dict(dual, pool=pool)
+        held = dual["rows"][sample, slot]
+        planes = np.zeros((len(held), shift.shape[1]))
+        # added, not put: the padding may repeat a column (with zero values)
+        np.add.at(planes, (np.arange(len(held))[:, None], index[held]), value[held])
+        index, value = _store(index.copy(), value.copy(), held, planes + shift[sample])
+        return dict(dual, index=index, value=value)
 
     def _solve(self, X, Y, psi_true, w0, dual):
         n, d = psi_true.shape
         C, lb = float(self.C), self._lb
         window = None if self.inactive_window is None else int(self.inactive_window)
         if dual is not None:
-            pool, rows, losses, alpha = (dual[k].copy() for k in
-                                         ("pool", "rows", "losses", "alpha"))
+            index, value, rows, losses, alpha = (dual[k].copy() for k in
+                                                 ("index", "value", "rows", "losses", "alpha"))
         else:
-            pool, rows = np.zeros((n, d)), np.full((n, 2), -1, dtype=np.intp)
+            index, value = np.zeros((n, 1), dtype=np.int32), np.zeros((n, 1))
+            rows = np.full((n, 2), -1, dtype=np.intp)
             losses, alpha = np.zeros((n, 2)), np.zeros((n, 2))
         age = np.zeros(alpha.shape, dtype=np.int64)
         gram = np.zeros(rows.shape + rows.shape[1:])
-        _gram_rows(pool, rows, np.arange(n), gram)
-        v = _sum_planes(pool, rows, alpha)
+        _gram_rows(index, value, rows, np.arange(n), np.zeros(d), gram)
+        v = _sum_planes(index, value, rows, alpha, d)
         w = w0 if dual is None else np.maximum(v, lb)
         best_primal, w_best, converged = np.inf, w, False
         target = np.inf
@@ -139,28 +145,30 @@ class DualCoordinateSSVM(BaseSSVM):
                 converged = True
                 break
             # a label joins when it beats every label the sample already holds
-            held = np.where(rows >= 0, losses - (pool @ w)[rows], -np.inf).max(axis=1)
+            scores = np.einsum("rk,rk->r", value, w[index])
+            held = np.where(rows >= 0, losses - scores[rows], -np.inf).max(axis=1)
             new = np.flatnonzero(hinge > np.maximum(held, 0.0) + 1e-12 * np.maximum(1.0, hinge))
             gap = primal - dual_value
             if new.size:
-                pool, rows, gram, losses, alpha, age = _insert(
-                    pool, rows, gram, losses, alpha, age, new, dpsi[new], loss[new])
+                index, value, rows, gram, losses, alpha, age = _insert(
+                    index, value, rows, gram, losses, alpha, age, new, dpsi[new], loss[new])
                 target = _INNER_FRACTION * max(gap, self.tol * abs(primal))
             else:
                 # the working sets hold every violated label: the gap left is the
                 # working-set problem's own, so solve that more tightly
                 target = _INNER_FRACTION * min(target, gap)
             order_seed = int(self._rng.randint(2 ** 31 - 1))
-            v = _sum_planes(pool, rows, alpha)      # re-summed: no drift
-            _sweeps(pool, rows, gram, losses, alpha, v, lb, C, target, int(self.max_sweeps),
-                    int(self.inner_steps), order_seed)
+            v = _sum_planes(index, value, rows, alpha, d)      # re-summed: no drift
+            _sweeps(index, value, rows, gram, losses, alpha, v, lb, C, target,
+                    int(self.max_sweeps), int(self.inner_steps), order_seed)
             w = np.maximum(v, lb)
             if window is not None:
                 age = np.where(alpha > 0, 0, age + 1)
                 drop = (rows >= 0) & (age > window)
                 rows[drop] = -1
                 alpha[drop] = 0.0
-        return w_best, converged, dict(pool=pool, rows=rows, losses=losses, alpha=alpha)
+        return w_best, converged, dict(index=index, value=value, rows=rows, losses=losses,
+                                       alpha=alpha)
 
 
 def _dual(alpha, losses, v, lb):
@@ -168,13 +176,61 @@ def _dual(alpha, losses, v, lb):
     return float(np.sum(alpha * losses) + 0.5 * w @ w - w @ v)
 
 
-def _sum_planes(pool, rows, alpha):
+@numba.njit(cache=True)
+def _sum_planes(index, value, rows, alpha, d):
     """``v = sum_ij alpha_ij p_ij``, shape (d,)."""
-    held = rows >= 0
-    return alpha[held] @ pool[rows[held]]
+    v = np.zeros(d)
+    for i in range(rows.shape[0]):
+        for j in range(rows.shape[1]):
+            r = rows[i, j]
+            if r >= 0 and alpha[i, j] != 0.0:
+                for k in range(index.shape[1]):
+                    v[index[r, k]] += alpha[i, j] * value[r, k]
+    return v
 
 
-def _insert(pool, rows, gram, losses, alpha, age, samples, new_planes, new_losses):
+def _store(index, value, at, planes):
+    """Write ``planes`` (k, d) into pool rows ``at``; returns the pool.
+
+    A sparse pool holds each plane's nonzeros, padded with zero values at
+    column 0 (which every product, move and sum ignores), and widens when a
+    plane has more nonzeros than it holds. Once a plane needs more than half
+    of ``d``, the pool turns dense (width ``d``, column ``k`` at position
+    ``k``), where indices cost more than the zeros they skip.
+    """
+    d = planes.shape[1]
+    width = int(np.count_nonzero(planes, axis=1).max(initial=0))
+    if width > index.shape[1] and 2 * width > d and index.shape[1] < d:
+        dense = np.zeros((len(index), d))
+        np.add.at(dense, (np.arange(len(index))[:, None], index), value)
+        index, value = np.broadcast_to(np.arange(d, dtype=index.dtype), dense.shape).copy(), dense
+    elif width > index.shape[1]:
+        grow = width - index.shape[1]
+        index = np.concatenate([index, np.zeros((len(index), grow), dtype=index.dtype)], axis=1)
+        value = np.concatenate([value, np.zeros((len(value), grow))], axis=1)
+    if index.shape[1] == d:
+        index[at], value[at] = np.arange(d), planes
+    else:
+        _compact(planes, at, index, value)
+    return index, value
+
+
+@numba.njit(cache=True)
+def _compact(planes, at, index, value):
+    """Row ``at[r]`` of the pool gets the nonzeros of ``planes[r]``, then padding."""
+    for r in range(planes.shape[0]):
+        k = 0
+        for j in range(planes.shape[1]):
+            if planes[r, j] != 0.0:
+                index[at[r], k] = j
+                value[at[r], k] = planes[r, j]
+                k += 1
+        for q in range(k, index.shape[1]):
+            index[at[r], q] = 0
+            value[at[r], q] = 0.0
+
+
+def _insert(index, value, rows, gram, losses, alpha, age, samples, new_planes, new_losses):
     """Store each new label's plane in a free row of the pool and a free slot of its sample.
 
     The slots per sample double when one is full; the pool doubles when it has
@@ -189,39 +245,50 @@ def _insert(pool, rows, gram, losses, alpha, age, samples, new_planes, new_losse
         grown = np.zeros(rows.shape + rows.shape[1:])
         grown[:, :m, :m] = gram         # the held planes' products stay as they were
         gram = grown
-    used = np.zeros(len(pool), dtype=bool)
+    used = np.zeros(len(index), dtype=bool)
     used[rows[rows >= 0]] = True
     free = np.flatnonzero(~used)
     if free.size < len(samples):
-        grow = max(len(pool), len(samples) - free.size)
-        pool = np.concatenate([pool, np.zeros((grow, pool.shape[1]))])
-        free = np.concatenate([free, np.arange(len(pool) - grow, len(pool))])
+        grow = max(len(index), len(samples) - free.size)
+        index = np.concatenate([index, np.zeros((grow, index.shape[1]), dtype=index.dtype)])
+        value = np.concatenate([value, np.zeros((grow, value.shape[1]))])
+        free = np.concatenate([free, np.arange(len(index) - grow, len(index))])
     slot = np.argmax(rows[samples] < 0, axis=1)
     rows[samples, slot] = free[:len(samples)]
-    pool[rows[samples, slot]] = new_planes
+    index, value = _store(index, value, rows[samples, slot], new_planes)
     losses[samples, slot] = new_losses
     alpha[samples, slot] = 0.0
     age[samples, slot] = 0
-    _gram_rows(pool, rows, samples, gram)
-    return pool, rows, gram, losses, alpha, age
+    _gram_rows(index, value, rows, samples, np.zeros(new_planes.shape[1]), gram)
+    return index, value, rows, gram, losses, alpha, age
 
 
 @numba.njit(cache=True)
-def _gram_rows(pool, rows, samples, gram):
-    """Recompute the Gram matrices of ``samples``' working sets, in place."""
-    m, d = rows.shape[1], pool.shape[1]
+def _gram_rows(index, value, rows, samples, scratch, gram):
+    """Recompute the Gram matrices of ``samples``' working sets, in place.
+
+    ``scratch`` is a zero vector of length ``d`` (left zero): each plane is
+    scattered into it once and the others gathered from it.
+    """
+    m, width = rows.shape[1], index.shape[1]
     for i in samples:
         for a in range(m):
-            if rows[i, a] < 0:
+            ra = rows[i, a]
+            if ra < 0:
                 continue
+            for k in range(width):
+                scratch[index[ra, k]] += value[ra, k]
             for b in range(a + 1):
-                if rows[i, b] < 0:
+                rb = rows[i, b]
+                if rb < 0:
                     continue
                 s = 0.0
-                for k in range(d):
-                    s += pool[rows[i, a], k] * pool[rows[i, b], k]
+                for k in range(width):
+                    s += value[rb, k] * scratch[index[rb, k]]
                 gram[i, a, b] = s
                 gram[i, b, a] = s
+            for k in range(width):
+                scratch[index[ra, k]] = 0.0
 
 
 @numba.njit(cache=True)
@@ -231,8 +298,17 @@ def _project(v, lb, w):
 
 
 @numba.njit(cache=True)
-def _move(v, w, lb, delta, plane):
-    """``v += delta * plane`` and ``w = max(v, lb)``, in one pass."""
+def _move(v, w, lb, delta, index, value):
+    """``v += delta * plane`` and ``w = max(v, lb)`` on the plane's coordinates."""
+    for k in range(index.shape[0]):
+        j = index[k]
+        v[j] += delta * value[k]
+        w[j] = v[j] if v[j] > lb[j] else lb[j]
+
+
+@numba.njit(cache=True)
+def _move_dense(v, w, lb, delta, plane):
+    """:func:`_move` for a row of a dense pool (coordinate ``k`` at position ``k``)."""
     for k in range(v.shape[0]):
         v[k] += delta * plane[k]
         w[k] = v[k] if v[k] > lb[k] else lb[k]
@@ -292,15 +368,21 @@ def _block_step(g, gram, alpha, rows, C, inner_steps):
 
 
 @numba.njit(cache=True, fastmath={"reassoc", "contract"})
-def _gradient(pool, rows, losses, w, g):
+def _gradient(index, value, rows, losses, w, g):
     """``g_j = l_j - p_j . w`` over one sample's working set; returns ``max(0, max_j g_j)``."""
     best = 0.0
+    dense = index.shape[1] == w.shape[0]    # column k at position k
     for j in range(rows.shape[0]):
         g[j] = 0.0
-        if rows[j] >= 0:
+        r = rows[j]
+        if r >= 0:
             s = losses[j]
-            for k in range(w.shape[0]):
-                s -= pool[rows[j], k] * w[k]
+            if dense:
+                for k in range(w.shape[0]):
+                    s -= value[r, k] * w[k]
+            else:
+                for k in range(index.shape[1]):
+                    s -= value[r, k] * w[index[r, k]]
             g[j] = s
             if s > best:
                 best = s
@@ -308,7 +390,8 @@ def _gradient(pool, rows, losses, w, g):
 
 
 @numba.njit(cache=True)
-def _sweeps(pool, rows, gram, losses, alpha, v, lb, C, target, max_sweeps, inner_steps, seed):
+def _sweeps(index, value, rows, gram, losses, alpha, v, lb, C, target, max_sweeps, inner_steps,
+            seed):
     """Block sweeps over the working sets, in place on ``alpha`` and ``v``, until
     the working-set gap is at most ``target``.
 
@@ -319,19 +402,26 @@ def _sweeps(pool, rows, gram, losses, alpha, v, lb, C, target, max_sweeps, inner
     Returns the number of sweeps run.
     """
     n, m = rows.shape
-    d = pool.shape[1]
+    d = v.shape[0]
+    dense = index.shape[1] == d             # a dense pool: coordinate k at position k
     np.random.seed(seed)
     w = np.empty(d)
     _project(v, lb, w)
     g = np.empty(m)
     before = np.empty(m)
     active = np.ones(n, dtype=np.bool_)
+    # the active samples lead `order`; a sweep shuffles and visits only those
+    order = np.arange(n)
+    n_active = n
     sweep = 0
     for sweep in range(1, max_sweeps + 1):
-        for i in np.random.permutation(n):
-            if not active[i]:
-                continue
-            _gradient(pool, rows[i], losses[i], w, g)
+        for k in range(n_active - 1, 0, -1):
+            r = np.random.randint(0, k + 1)
+            order[k], order[r] = order[r], order[k]
+        p = 0
+        while p < n_active:
+            i = order[p]
+            _gradient(index, value, rows[i], losses[i], w, g)
             before[:] = alpha[i]
             _block_step(g, gram[i], alpha[i], rows[i], C, inner_steps)
             moved, used, best = False, 0.0, 0.0
@@ -339,18 +429,26 @@ def _sweeps(pool, rows, gram, losses, alpha, v, lb, C, target, max_sweeps, inner
                 delta = alpha[i, j] - before[j]
                 if delta != 0.0:
                     moved = True
-                    _move(v, w, lb, delta, pool[rows[i, j]])
+                    if dense:
+                        _move_dense(v, w, lb, delta, value[rows[i, j]])
+                    else:
+                        _move(v, w, lb, delta, index[rows[i, j]], value[rows[i, j]])
                 used += alpha[i, j]
                 if rows[i, j] >= 0 and g[j] > best:
                     best = g[j]
             if not moved and used == 0.0 and best == 0.0:
+                # shrunk: the last unvisited active sample takes its place
                 active[i] = False
+                n_active -= 1
+                order[p], order[n_active] = order[n_active], order[p]
+            else:
+                p += 1
         if sweep & (sweep - 1) and sweep % _CHECK_PERIOD and sweep < max_sweeps:
             continue
         dual = 0.5 * (w @ w) - w @ v
         hinge_sum = 0.0
         for i in range(n):
-            hinge = _gradient(pool, rows[i], losses[i], w, g)
+            hinge = _gradient(index, value, rows[i], losses[i], w, g)
             hinge_sum += hinge
             for j in range(m):
                 if rows[i, j] >= 0:
@@ -359,4 +457,9 @@ def _sweeps(pool, rows, gram, losses, alpha, v, lb, C, target, max_sweeps, inner
                 active[i] = True
         if 0.5 * (w @ w) + C * hinge_sum - dual <= target:
             break
+        n_active = 0
+        for i in range(n):
+            if active[i]:
+                order[n_active] = i
+                n_active += 1
     return sweep
