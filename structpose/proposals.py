@@ -31,8 +31,8 @@ from .candidates import (CHUNK, Proposals, grid_offsets, image_median, person_de
 from .datasets.base import DepthDataset, as_dataset, image_chunks
 from .skeleton import K2HGD, Skeleton
 from .utils.progress import progress
-from .utils.validation import (check_bool, check_consistent_samples, check_depth_images,
-                               check_joints, check_positive)
+from .utils.validation import (check_bool, check_choice, check_consistent_samples,
+                               check_depth_images, check_joints, check_positive)
 
 __all__ = ["gaussian_heatmaps", "augment", "mirror_heatmaps", "heatmap_peaks", "HeatmapFCN",
            "PartProposer"]
@@ -191,8 +191,13 @@ class PartProposer(TransformerMixin, BaseEstimator):
     ----------
     skeleton : Skeleton, default=K2HGD
         Defines the parts (one heat map each) and the flip pairs.
-    n_epochs : int, default=20
+    n_epochs : int or "auto", default="auto"
         Passes over the training split (the length of the cosine decay).
+        ``"auto"`` trains on a budget of 20,000 images seen:
+        ``ceil(20000 / n_samples)`` epochs (20 for 1,000 images, 2 for
+        10,000), about 2.5 minutes on 2 CPU cores whatever the data size,
+        because at a fixed budget distinct images beat repeated epochs on
+        validation.
     solver : {"adam", "sgd"}, default="adam"
         ``"sgd"`` is the paper's recipe (SGD with momentum; gradients clipped
         to norm 1, without which lr=0.01 diverges on this loss). It needs far
@@ -285,7 +290,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
     steps; every replica ends with the same weights and history.
     """
 
-    def __init__(self, skeleton=K2HGD, *, n_epochs=20, solver="adam", lr=None, momentum=0.9,
+    def __init__(self, skeleton=K2HGD, *, n_epochs="auto", solver="adam", lr=None, momentum=0.9,
                  weight_decay=5e-4,
                  batch_size=20, sigma=4.0, window=17, spacing=2, box_size=10, max_shift=16,
                  width=16, validation_fraction=0.1, n_iter_no_change=3, tol=1e-3,
@@ -318,7 +323,11 @@ class PartProposer(TransformerMixin, BaseEstimator):
     def _check_params(self):
         if not isinstance(self.skeleton, Skeleton):
             raise TypeError(f"skeleton must be a Skeleton, got {type(self.skeleton).__name__}")
-        for name in ("n_epochs", "batch_size", "window", "spacing", "width", "n_iter_no_change"):
+        if isinstance(self.n_epochs, str):
+            check_choice(self.n_epochs, "n_epochs", ["auto"])
+        else:
+            check_positive(self.n_epochs, "n_epochs", integer=True)
+        for name in ("batch_size", "window", "spacing", "width", "n_iter_no_change"):
             check_positive(getattr(self, name), name, integer=True)
         for name in ("sigma", "box_size"):
             check_positive(getattr(self, name), name)
@@ -374,6 +383,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
             # batch norm needs more than one value per channel in training
             raise ValueError(f"X: one training image of {height}x{width} pixels is too little "
                              "to train on (the deepest layer sees 1x1); use more or larger images")
+        n_epochs = _n_epochs(self.n_epochs, n_samples)
         rng = check_random_state(self.random_state)
         order = rng.permutation(n_samples)
         val_idx, train_idx = order[:n_val], order[n_val:]
@@ -398,13 +408,13 @@ class PartProposer(TransformerMixin, BaseEstimator):
             trained = replicas.wrap(network)
             heat_shape = network.heatmap_shape((height, width))
             optimizer = self._optimizer(network)
-            schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, self.n_epochs)
+            schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, n_epochs)
             history = {"train_loss": [], "val_loss": []}
             best, best_state, best_epoch, stale = np.inf, None, 0, 0
             # one bar over all steps, so that even a single long epoch shows an ETA
-            bar = progress(total=self.n_epochs * (n_batches // replicas.world_size),
+            bar = progress(total=n_epochs * (n_batches // replicas.world_size),
                            verbose=self.verbose if replicas.rank == 0 else 0, desc="PartProposer")
-            for epoch in range(self.n_epochs):
+            for epoch in range(n_epochs):
                 network.train()
                 shuffled = train_idx[torch.randperm(len(train_idx), generator=generator).numpy()]
                 steps = replicas.steps(
@@ -455,9 +465,11 @@ class PartProposer(TransformerMixin, BaseEstimator):
                         break
             else:
                 if stale == 0:
-                    warnings.warn(f"PartProposer stopped after n_epochs={self.n_epochs} with the "
-                                  f"validation loss still improving by more than tol={self.tol} "
-                                  "in the last epoch; increase n_epochs", ConvergenceWarning)
+                    warnings.warn(f"PartProposer stopped after {n_epochs} epochs "
+                                  f"(n_epochs={self.n_epochs!r}) with the validation loss still "
+                                  f"improving by more than tol={self.tol} in the last epoch; "
+                                  "more epochs or more images would train it further",
+                                  ConvergenceWarning)
             bar.close()
             network.load_state_dict(best_state)
         self.network_ = network.eval()
@@ -778,6 +790,15 @@ def heatmap_peaks(heatmaps, n_peaks, *, radius, stride=4, offset=1.5):
         score[(rows - i[:, None]) ** 2 + (cols - j[:, None]) ** 2 <= radius ** 2] = -np.inf
     uv[~valid] = np.broadcast_to(uv[:, :1], uv.shape)[~valid]
     return uv.reshape(n, k, n_peaks, 2), valid.reshape(n, k, n_peaks)
+
+
+# images seen in training when n_epochs="auto" (the epochs follow the data size)
+_AUTO_BUDGET = 20_000
+
+
+def _n_epochs(n_epochs, n_samples):
+    """The epochs to run: ``n_epochs``, or for ``"auto"`` enough to see ``_AUTO_BUDGET`` images."""
+    return -(-_AUTO_BUDGET // n_samples) if n_epochs == "auto" else n_epochs
 
 
 def _chunks(indices, size):

@@ -341,6 +341,27 @@ def test_early_stopping_and_convergence_warning(data):
     assert est.n_epochs_ == 2 and est.best_epoch_ == 0
 
 
+def test_auto_epochs_spend_a_budget_of_images_seen(data, monkeypatch):
+    from structpose import proposals
+
+    X, y = data
+    monkeypatch.setattr(proposals, "_AUTO_BUDGET", 50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        est = small_proposer(n_epochs="auto", n_iter_no_change=100).fit(X, y)
+        assert est.n_epochs_ == 4 and len(est.history_["train_loss"]) == 4   # ceil(50 / 16)
+        assert small_proposer(n_epochs="auto", n_iter_no_change=100).fit(X[:10], y[:10]).n_epochs_ == 5
+    assert PartProposer().n_epochs == "auto"
+
+
+@pytest.mark.parametrize("n_epochs, error", [("all", ValueError), (2.5, TypeError),
+                                             (0, ValueError)])
+def test_bad_n_epochs_is_refused_before_training(data, n_epochs, error):
+    X, y = data
+    with pytest.raises(error, match="n_epochs"):
+        small_proposer(n_epochs=n_epochs).fit(X, y)
+
+
 def test_get_params_and_clone():
     est = small_proposer(window=7)
     assert clone(est).get_params()["window"] == 7
