@@ -91,7 +91,9 @@ def _add_demo(subparsers):
     p.add_argument("--cache", default=None,
                    help="dataset cache folder (default $STRUCTPOSE_CACHE or ~/.cache/structpose)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--n-jobs", type=int, default=None, help="parallel jobs for rendering/oracles")
+    p.add_argument("--n-jobs", type=int, default=None,
+                   help="parallel jobs for the oracle passes and the rendering (default: the "
+                        "oracles on one, the rendering on every core)")
     p.set_defaults(run=_run_demo)
 
 

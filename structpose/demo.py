@@ -18,6 +18,7 @@ import json
 import os
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,8 +46,13 @@ class DemoConfig:
     joint_rounds: int = 1
 
 
-DEFAULT = DemoConfig(n_train=1000, n_test=200)
-"""The full demo: ``StructPose`` with its defaults (about 10 minutes on 2 CPU cores)."""
+DEFAULT = DemoConfig(n_train=10000, n_test=200)
+"""The full demo: ``StructPose`` with its defaults (under 10 minutes on 2 CPU cores).
+
+10,000 training images: at the FCN's default budget (``n_epochs="auto"``, 20,000
+images seen) distinct images beat repeated ones on validation, and rendering
+them costs about 2 minutes (``benchmarks/RESULTS.md``).
+"""
 
 QUICK = DemoConfig(n_train=80, n_test=20, params=(
     ("proposer__n_epochs", 2), ("appearance__n_epochs", 1), ("appearance__n_pairs", 1000),
@@ -90,6 +96,26 @@ def cached_depth_poses(n_samples, *, difficulty, random_state, cache_dir=None, n
     np.savez(tmp, depth_mm=np.rint(X * 1000).astype(np.uint16), joints=y)
     tmp.replace(path)
     return X, y
+
+
+def _noting_convergence(fit, *args, say):
+    """``fit(*args)``, its ``ConvergenceWarning`` printed as a note between the progress bars.
+
+    With the defaults the FCN stops at its budget of images seen while its
+    validation loss still falls; that is the documented schedule, said once
+    in a line instead of as a traceback-like warning. Other warnings pass.
+    """
+    from sklearn.exceptions import ConvergenceWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = fit(*args)
+    for w in caught:
+        if issubclass(w.category, ConvergenceWarning):
+            say(f"      note: {w.message}")
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return out
 
 
 def _per_image(seconds, n):
@@ -144,6 +170,8 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
         Where rendered datasets are cached (:func:`default_cache_dir`).
     random_state : int, default=0
     n_jobs : int, default=None
+        Parallel jobs for ``StructPose`` (its oracle passes); the rendering
+        uses every core when None (the images do not depend on it).
     verbose : int, default=1
         Progress bars and the printed tables.
     config : DemoConfig, default=None
@@ -172,16 +200,17 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
 
     say(f"structpose demo: {config.n_train} training images (normal), "
         f"{config.n_test} test images (hard)")
+    render_jobs = -1 if n_jobs is None else n_jobs
     X, y = cached_depth_poses(config.n_train, difficulty="normal", random_state=random_state,
-                              cache_dir=cache_dir, n_jobs=n_jobs)
+                              cache_dir=cache_dir, n_jobs=render_jobs)
     X_test, y_test = cached_depth_poses(config.n_test, difficulty="hard",
                                         random_state=random_state + 1, cache_dir=cache_dir,
-                                        n_jobs=n_jobs)
+                                        n_jobs=render_jobs)
     changed = ", ".join(f"{k}={v!r}" for k, v in config.params) or "none (the defaults)"
     say(f"[1/3] StructPose(random_state={random_state}).fit(X, y); changed parameters: "
         f"{changed}")
     start = time.perf_counter()
-    model.fit(X, y)
+    _noting_convergence(model.fit, X, y, say=say)
     t_fit = time.perf_counter() - start
     structure = model.structure_
     rounds = structure.learner_.rounds_
@@ -191,7 +220,8 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     say(f"[2/3] joint training: clone(model).set_params(joint_rounds={config.joint_rounds})"
         ".fit(X, y), the networks from the cache")
     start = time.perf_counter()
-    joint = clone(model).set_params(joint_rounds=config.joint_rounds).fit(X, y)
+    joint = _noting_convergence(clone(model).set_params(joint_rounds=config.joint_rounds).fit,
+                                X, y, say=say)
     t_joint = time.perf_counter() - start
     cache.cleanup()
     say("      ablations: the same stages, structured stage refitted without pairwise terms "
