@@ -1,7 +1,7 @@
 """Generalisation to bodies the renderer never trains on (issue 14).
 
 Fits ``StructPose(random_state=0)`` with every default on the demo's training
-images (1,000 normal images, seed 0), or loads a fitted model (``--model``,
+images (``DemoConfig`` ``DEFAULT``: 10,000 normal images, seed 0), or loads a fitted model (``--model``,
 e.g. the demo's ``structpose_report/model.joblib``), and scores it on pairs of
 test sets that differ only in their subjects: ``make_depth_poses(...,
 bodies="training")`` and ``bodies="held_out"`` with the same seed, so each
@@ -30,7 +30,7 @@ import numpy as np
 
 from structpose import StructPose
 from structpose.datasets import make_depth_poses
-from structpose.demo import cached_depth_poses
+from structpose.demo import DEFAULT, cached_depth_poses
 from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
 
 # (difficulty, seed) of each pair of test sets
@@ -56,10 +56,10 @@ def main():
             stage.set_params(verbose=0)
         print(f"model: {args.model}")
     else:
-        X, y = cached_depth_poses(1000, difficulty="normal", random_state=0)
+        X, y = cached_depth_poses(DEFAULT.n_train, difficulty="normal", random_state=0, n_jobs=-1)
         start = time.perf_counter()
         model = StructPose(random_state=0).fit(X, y)
-        print(f"model: StructPose(random_state=0) fitted on the demo's 1,000 training images "
+        print(f"model: StructPose(random_state=0) fitted on the demo's {len(X)} training images "
               f"in {time.perf_counter() - start:.0f} s")
 
     print(f"\n{'test set':28s} {'method':6s} {'PDJ@.05':>7s} {'@.10':>6s} {'@.15':>6s} "

@@ -1,11 +1,12 @@
 """The structured stage's learners on the pose problem itself, and the validation sweeps.
 
-Trains the networks once with ``StructPose``'s defaults on the demo's training
-images (1,000 normal, seed 0), then fits ``PictorialStructureSVM`` on the
-appearance features of its 300-image subset with each configuration and
-prints, per CCCP round, the certified relative duality gap, the oracle passes
-and the seconds, and the PDJ on a *validation* set (200 hard images, seed
-12345; never the demo's test set), all measured in the same run.
+Trains the networks once with ``StructPose``'s defaults on the first
+``--n-train`` of the demo's training images (normal, seed 0; 1,000 by default),
+then fits ``PictorialStructureSVM`` on the appearance features of its
+300-image subset with each configuration and prints, per CCCP round, the
+certified relative duality gap, the oracle passes and the seconds, and the
+PDJ on a *validation* set (200 hard images, seed 12345; never the demo's test
+set), all measured in the same run.
 
     python benchmarks/bench_pose_learners.py                       # learners at the default C
     python benchmarks/bench_pose_learners.py --sweep "C=0.003" "C=0.03" "max_cccp_iter=2"
@@ -68,9 +69,12 @@ def main():
                         help="appearance__max_samples values to try (the appearance stage "
                              "refitted on each, then the structured stage)")
     parser.add_argument("--memory", default=None, help="cache folder of the trained networks")
+    parser.add_argument("--n-train", type=int, default=1000,
+                        help="training images (default 1,000, the demo's size when the sweeps in "
+                             "RESULTS.md ran; the demo now trains on 10,000)")
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     args = parser.parse_args()
-    n_train, n_val = (60, 20) if args.quick else (1000, 200)
+    n_train, n_val = (60, 20) if args.quick else (args.n_train, 200)
     X, y = cached_depth_poses(n_train, difficulty="normal", random_state=0)
     X_val, y_val = cached_depth_poses(n_val, difficulty="hard", random_state=12345)
 
