@@ -15,7 +15,11 @@ set), all measured in the same run.
     python benchmarks/bench_pose_learners.py --subsets 100 300 1000        # structure__max_samples
     python benchmarks/bench_pose_learners.py --appearance-subsets 300 1000 # appearance__max_samples
 
-``--memory DIR`` caches the trained networks between runs (``StructPose(memory=)``).
+``--memory DIR`` caches the trained networks between runs (``StructPose(memory=)``);
+``--model`` takes a fitted one instead, e.g. the demo's::
+
+    python benchmarks/bench_pose_learners.py --n-train 10000 \
+        --model structpose_report/model.joblib --sweep "C=0.003" "C=0.03"
 
 Results and the commands that produced them: ``benchmarks/RESULTS.md``.
 """
@@ -26,6 +30,7 @@ import copy
 import time
 import warnings
 
+import joblib
 import numpy as np
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
@@ -69,23 +74,34 @@ def main():
                         help="appearance__max_samples values to try (the appearance stage "
                              "refitted on each, then the structured stage)")
     parser.add_argument("--memory", default=None, help="cache folder of the trained networks")
+    parser.add_argument("--model", default=None,
+                        help="a StructPose fitted on the first --n-train training images (e.g. "
+                             "the demo's model.joblib with --n-train 10000) instead of a fit")
     parser.add_argument("--n-train", type=int, default=1000,
                         help="training images (default 1,000, the demo's size when the sweeps in "
                              "RESULTS.md ran; the demo now trains on 10,000)")
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     args = parser.parse_args()
     n_train, n_val = (60, 20) if args.quick else (args.n_train, 200)
-    X, y = cached_depth_poses(n_train, difficulty="normal", random_state=0)
+    X, y = cached_depth_poses(n_train, difficulty="normal", random_state=0, n_jobs=-1)
     X_val, y_val = cached_depth_poses(n_val, difficulty="hard", random_state=12345)
 
-    model = StructPose(random_state=0, memory=args.memory)
-    if args.quick:
-        model.set_params(proposer=PartProposer(n_epochs=1),
-                         appearance=PartAppearance(n_templates=4, n_epochs=1, n_pairs=1000),
-                         structure=PictorialStructureSVM(max_samples=40))
-    start = time.perf_counter()
-    model.fit(X, y)
-    print(f"StructPose(random_state=0).fit: {time.perf_counter() - start:.0f} s")
+    if args.model:
+        model = joblib.load(args.model)
+        if model.structure_subset_.max() >= len(X):
+            parser.error(f"{args.model} was fitted on more than --n-train={len(X)} images")
+        for stage in (model, model.proposer_, model.appearance_, model.structure_):
+            stage.set_params(verbose=0)     # a saved demo model keeps its progress bars
+        print(f"model: {args.model}")
+    else:
+        model = StructPose(random_state=0, memory=args.memory)
+        if args.quick:
+            model.set_params(proposer=PartProposer(n_epochs=1),
+                             appearance=PartAppearance(n_templates=4, n_epochs=1, n_pairs=1000),
+                             structure=PictorialStructureSVM(max_samples=40))
+        start = time.perf_counter()
+        model.fit(X, y)
+        print(f"StructPose(random_state=0).fit: {time.perf_counter() - start:.0f} s")
     subset = model.structure_subset_
     features = model.appearance_.transform(model.proposer_.transform(X[subset]))
     val_features = model.appearance_.transform(model.proposer_.transform(X_val))
