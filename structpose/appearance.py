@@ -267,8 +267,9 @@ class PartAppearance(TransformerMixin, BaseEstimator):
 
     Candidate patches are normalised around the depth of their part's
     heat-map peak (``proposals.peaks[..., 2]``), so all ``window**2``
-    candidates of a part share one normalised region and the tower runs once
-    per region, densely; this requires an even ``proposals.spacing``.
+    candidates of a grid share one normalised region and the tower runs once
+    per region (one per grid of each part), densely; this requires an even
+    ``proposals.spacing``.
 
     ``transform(proposals)`` returns the proposals with unary features (the
     layout is in the module docstring).
@@ -546,11 +547,14 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             for start in progress(range(0, n, CHUNK), verbose=self.verbose,
                                   desc="PartAppearance.transform"):
                 stop = min(start + CHUNK, n)
-                images = np.repeat(np.arange(start, stop), k)
+                # one region per (image, part, grid), in the candidates' order
+                g = proposals.n_grids
+                images = np.repeat(np.arange(start, stop), k * g)
                 origin = proposals.grid_origin[start:stop].reshape(-1, 2)
                 raw = extract_patches(proposals.depth, images, origin - self.patch_size // 2,
                                       region)
-                patches = normalize_patches(raw, proposals.peaks[start:stop, :, 2].ravel())
+                patches = normalize_patches(
+                    raw, np.repeat(proposals.peaks[start:stop, :, 2].ravel(), g))
                 # Dense embeddings sit every 2 px; the candidates every `spacing` px.
                 emb = embed(patches)[:, :, ::step, ::step].flatten(2).transpose(1, 2)
                 emb = emb.reshape(stop - start, k, n_candidates, -1)

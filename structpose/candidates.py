@@ -1,7 +1,7 @@
 """Candidates: the :class:`Proposals` container every stage passes on, and what reads it.
 
-The container holds, per image and part, a regular ``window x window`` grid
-of candidate positions ``(u, v, depth)`` (pixels, metres) with their heat
+The container holds, per image and part, ``n_grids`` regular ``window x window``
+grids of candidate positions ``(u, v, depth)`` (pixels, metres) with their heat
 scores, the depth images (by reference) and, once the appearance stage has
 run, the unary features per candidate. This module is torch-free: the
 appearance stage and the structured SVM read proposals without importing
@@ -29,12 +29,14 @@ CHUNK = 32
 class Proposals:
     """Candidate positions per part, passed between the pipeline's stages.
 
-    For each sample and part, the ``n = window**2`` candidates lie on a regular
-    grid of ``window x window`` points, ``spacing`` pixels apart, in row-major
-    order (candidate ``i * window + j`` is grid row ``i``, column ``j``, i.e.
-    ``v = v0 + i * spacing``, ``u = u0 + j * spacing``). The grid's origin
-    ``(u0, v0)`` differs per sample and part (:attr:`grid_origin`); the spacing
-    is common to all. Inference engines may exploit this layout.
+    For each sample and part, the ``n = n_grids * window**2`` candidates lie
+    on ``n_grids`` regular grids of ``window x window`` points, ``spacing``
+    pixels apart, one after the other, each in row-major order (candidate
+    ``g * window**2 + i * window + j`` is row ``i``, column ``j`` of grid
+    ``g``, i.e. ``v = v0 + i * spacing``, ``u = u0 + j * spacing``). The grids'
+    origins ``(u0, v0)`` differ per sample, part and grid
+    (:attr:`grid_origin`); the spacing is common to all. Inference engines may
+    exploit this layout (with one grid, the generalized distance transform).
 
     The container behaves like an array of samples under scikit-learn
     indexing: ``len(p)``, ``p.shape[0]``, and ``p[key]`` for an integer array,
@@ -58,7 +60,7 @@ class Proposals:
         The depth images (metres, 0 = no reading); stored by reference so that
         later pipeline steps can read patches.
     window : int
-        Candidates per grid side; ``n_candidates == window**2``.
+        Candidates per grid side; ``n_candidates == n_grids * window**2``.
     spacing : int
         Distance between neighbouring grid points, in pixels.
     box_size : float, default=10
@@ -70,6 +72,9 @@ class Proposals:
     heatmap_offset : float, default=1.5
         Input-pixel position of heat-map pixel 0: heat-map pixel ``(i, j)`` sits
         at ``u = heatmap_offset + heatmap_stride * j``, likewise ``v`` with ``i``.
+    n_grids : int, default=1
+        Grids per part (several heat-map peaks each get one, see
+        :class:`~structpose.proposals.PartProposer`'s ``n_peaks``).
     features : array-like of shape (n_samples, n_parts, n_candidates, n_features), default=None
         Unary features per candidate (see :meth:`with_features`); float32
         stays float32 (half the memory of the largest per-candidate array),
@@ -82,8 +87,8 @@ class Proposals:
     shape : tuple
         ``(n_samples, n_parts, n_candidates)``.
     grid_shape : tuple
-        ``(window, window)``.
-    grid_origin : ndarray of shape (n_samples, n_parts, 2)
+        ``(window, window)``, the shape of one grid.
+    grid_origin : ndarray of shape (n_samples, n_parts, n_grids, 2)
         ``(u0, v0)`` of each grid, in pixels.
 
     Raises
@@ -96,7 +101,7 @@ class Proposals:
     _per_sample = ("positions", "heat", "peaks", "depth", "heatmaps", "features")
 
     def __init__(self, positions, heat, *, peaks, depth, window, spacing, box_size=10,
-                 heatmaps=None, heatmap_stride=4, heatmap_offset=1.5, features=None,
+                 heatmaps=None, heatmap_stride=4, heatmap_offset=1.5, n_grids=1, features=None,
                  feature_names=None):
         positions = np.asarray(positions, dtype=np.float64)
         if positions.ndim != 4 or positions.shape[3] != 3:
@@ -106,9 +111,11 @@ class Proposals:
         check_positive(window, "window", integer=True)
         check_positive(spacing, "spacing", integer=True)
         check_positive(box_size, "box_size")
-        if n_candidates != window ** 2:
+        check_positive(n_grids, "n_grids", integer=True)
+        if n_candidates != n_grids * window ** 2:
             raise ValueError(f"positions has {n_candidates} candidates per part but "
-                             f"window={window} implies {window ** 2}")
+                             f"n_grids={n_grids} grids of window={window} imply "
+                             f"{n_grids * window ** 2}")
         heat = _floating(heat)
         if heat.shape != positions.shape[:3]:
             raise ValueError(f"heat must have shape {positions.shape[:3]}, got {heat.shape}")
@@ -126,17 +133,18 @@ class Proposals:
                                  f"got {heatmaps.shape}")
         if not np.isfinite(positions).all() or not (positions[..., 2] > 0).all():
             raise ValueError("positions must be finite with depth > 0 (read holes robustly)")
-        offsets = grid_offsets(window, spacing)
-        if not np.array_equal(positions[..., :2] - positions[:, :, :1, :2], np.broadcast_to(
-                offsets, positions[..., :2].shape)):
-            raise ValueError(f"positions do not form a row-major {window}x{window} grid with "
-                             f"spacing {spacing}")
+        grids = positions[..., :2].reshape(n_samples, n_parts, n_grids, window ** 2, 2)
+        if not np.array_equal(grids - grids[:, :, :, :1], np.broadcast_to(
+                grid_offsets(window, spacing), grids.shape)):
+            raise ValueError(f"positions do not form {n_grids} row-major {window}x{window} "
+                             f"grid(s) with spacing {spacing}")
         self.positions = positions
         self.heat = heat
         self.peaks = peaks
         self.depth = depth
         self.window = int(window)
         self.spacing = int(spacing)
+        self.n_grids = int(n_grids)
         self.box_size = float(box_size)
         self.heatmaps = heatmaps
         self.heatmap_stride = heatmap_stride
@@ -170,7 +178,8 @@ class Proposals:
 
     @property
     def grid_origin(self):
-        return self.positions[:, :, 0, :2]
+        n, k, _, _ = self.positions.shape
+        return self.positions[..., :2].reshape(n, k, self.n_grids, -1, 2)[:, :, :, 0]
 
     @property
     def person_depth(self):
@@ -209,7 +218,8 @@ class Proposals:
     def __repr__(self):
         feats = "none" if self.features is None else f"{self.features.shape[-1]}"
         return (f"Proposals(n_samples={self.n_samples}, n_parts={self.n_parts}, "
-                f"window={self.window}, spacing={self.spacing}, features={feats})")
+                f"window={self.window}, spacing={self.spacing}, n_grids={self.n_grids}, "
+                f"features={feats})")
 
     # -- features -------------------------------------------------------------
     def _check_features(self, features, feature_names):

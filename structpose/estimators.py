@@ -431,9 +431,12 @@ class PictorialStructureSVM(BaseEstimator):
             configs = self.model_.batch_inference(X, self.coef_)
         chosen = np.take_along_axis(proposals.positions, configs[..., None, None], axis=2)[:, :, 0]
         if self.refine:
-            window = proposals.window
-            i, j = np.divmod(configs.reshape(-1), window)
-            offsets = subgrid_offsets(max_marginals.reshape(-1, window, window), i, j)
+            window, cells = proposals.window, proposals.window ** 2
+            grid, cell = np.divmod(configs.reshape(-1), cells)
+            i, j = np.divmod(cell, window)
+            # each chosen candidate is refined within its own grid
+            grids = max_marginals.reshape(-1, proposals.n_grids, window, window)
+            offsets = subgrid_offsets(grids[np.arange(len(grid)), grid], i, j)
             chosen[..., :2] += proposals.spacing * offsets.reshape(configs.shape + (2,))
         chosen[..., 2] += self.depth_offset_
         return chosen

@@ -185,7 +185,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
     candidates ``spacing`` pixels apart, centred on the rounded sub-pixel
     heat-map maximum (moved inwards where the grid would leave the image).
     With the defaults the grid spans 33x33 input pixels (17 x 17 = 289
-    candidates, 2 px apart), i.e. about 8x8 heat-map pixels.
+    candidates, 2 px apart), i.e. about 8x8 heat-map pixels. With
+    ``n_peaks > 1`` each part gets one such grid per heat-map peak.
 
     Parameters
     ----------
@@ -219,6 +220,14 @@ class PartProposer(TransformerMixin, BaseEstimator):
         Candidates per grid side (``window**2`` candidates per part).
     spacing : int, default=2
         Candidate spacing, in input pixels.
+    n_peaks : int, default=1
+        Grids per part: the first on the heat-map maximum, the others on the
+        next strongest local maxima at least one grid extent
+        (``(window - 1) * spacing`` pixels) from every stronger one
+        (:func:`heatmap_peaks`), so that a wrong arg-max still leaves the
+        true joint among the candidates and the structured stage chooses.
+        Where a map has fewer peaks, the first grid is repeated. Read at
+        inference only.
     box_size : float, default=10
         Proposal box side in pixels, stored on the :class:`Proposals`.
     max_shift : int, default=16
@@ -292,7 +301,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
 
     def __init__(self, skeleton=K2HGD, *, n_epochs="auto", solver="adam", lr=None, momentum=0.9,
                  weight_decay=5e-4,
-                 batch_size=20, sigma=4.0, window=17, spacing=2, box_size=10, max_shift=16,
+                 batch_size=20, sigma=4.0, window=17, spacing=2, n_peaks=1, box_size=10,
+                 max_shift=16,
                  width=16, validation_fraction=0.1, n_iter_no_change=3, tol=1e-3,
                  keep_heatmaps=True, flip_test=True, num_workers=0, device="auto",
                  random_state=None, verbose=0):
@@ -306,6 +316,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         self.sigma = sigma
         self.window = window
         self.spacing = spacing
+        self.n_peaks = n_peaks
         self.box_size = box_size
         self.max_shift = max_shift
         self.width = width
@@ -327,7 +338,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
             check_choice(self.n_epochs, "n_epochs", ["auto"])
         else:
             check_positive(self.n_epochs, "n_epochs", integer=True)
-        for name in ("batch_size", "window", "spacing", "width", "n_iter_no_change"):
+        for name in ("batch_size", "window", "spacing", "n_peaks", "width", "n_iter_no_change"):
             check_positive(getattr(self, name), name, integer=True)
         for name in ("sigma", "box_size"):
             check_positive(getattr(self, name), name)
@@ -501,7 +512,9 @@ class PartProposer(TransformerMixin, BaseEstimator):
     # -- inference ------------------------------------------------------------
     def _check_X(self, X):
         check_is_fitted(self, "network_")
+        # the parameters read at inference, which may change on a fitted proposer
         check_bool(self.flip_test, "flip_test")
+        check_positive(self.n_peaks, "n_peaks", integer=True)
         if isinstance(X, DepthDataset):
             X = X.read()[0]
         X = check_depth_images(X, "X")
@@ -578,14 +591,15 @@ class PartProposer(TransformerMixin, BaseEstimator):
             of a large one (``dataset[indices]``), or use
             ``StructPose.predict``, which works in chunks.
         centres : array-like of shape (n_samples, n_parts, 2 or 3), default=None
-            ``(u, v[, depth])`` around which to centre each part's window
-            instead of its heat-map maximum (e.g. a structured estimate, for a
-            cascade of rounds); pixels.
+            ``(u, v[, depth])`` around which to centre each part's first
+            window instead of its heat-map maximum (e.g. a structured
+            estimate, for a cascade of rounds); pixels.
 
         Returns
         -------
         proposals : Proposals
-            ``window**2`` candidates per part; see :class:`Proposals`.
+            ``n_peaks`` grids of ``window**2`` candidates per part; see
+            :class:`Proposals`.
         """
         X = self._check_X(X)
         n, height, width = X.shape
@@ -595,8 +609,9 @@ class PartProposer(TransformerMixin, BaseEstimator):
             check_consistent_samples(X=X, centres=centres)
         offsets = grid_offsets(self.window, self.spacing)
         half = (self.window - 1) * self.spacing / 2
-        positions = np.empty((n, k, self.window ** 2, 3))
-        heat = np.empty((n, k, self.window ** 2), np.float32)
+        g = self.n_peaks
+        positions = np.empty((n, k, g * self.window ** 2, 3))
+        heat = np.empty((n, k, g * self.window ** 2), np.float32)
         peaks = np.empty((n, k, 3))
         kept = [] if self.keep_heatmaps else None
         start = 0
@@ -608,11 +623,16 @@ class PartProposer(TransformerMixin, BaseEstimator):
             peak_z = read_depth(depth, peak_uv, image_median(depth))
             # The person's depth replaces holes.
             person = person_depth(peak_z)
-            centre = peak_uv if centres is None else centres[start:stop]
+            centre = (peak_uv if centres is None else centres[start:stop])[:, :, None]
+            if g > 1:
+                net = self.network_
+                others, _ = heatmap_peaks(maps, g, radius=2 * half / net.stride,
+                                          stride=net.stride, offset=net.offset)
+                centre = np.concatenate([centre, others[:, :, 1:]], axis=2)
             origin = np.rint(centre - half)
             origin[..., 0] = np.clip(origin[..., 0], 0, width - 1 - 2 * half)
             origin[..., 1] = np.clip(origin[..., 1], 0, height - 1 - 2 * half)
-            uv = origin[:, :, None, :] + offsets
+            uv = (origin[:, :, :, None, :] + offsets).reshape(len(maps), k, -1, 2)
             positions[start:stop, ..., :2] = uv
             positions[start:stop, ..., 2] = read_depth(depth, uv, person)
             heat[start:stop] = self._sample_heat(maps, uv)
@@ -623,7 +643,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
             start = stop
         net = self.network_
         return Proposals(positions, heat, peaks=peaks, depth=X, window=self.window,
-                         spacing=self.spacing, box_size=self.box_size,
+                         spacing=self.spacing, n_grids=g, box_size=self.box_size,
                          heatmaps=None if kept is None else np.concatenate(kept),
                          heatmap_stride=net.stride, heatmap_offset=net.offset)
 
@@ -656,8 +676,9 @@ class PartProposer(TransformerMixin, BaseEstimator):
         return cpu_state(self.__dict__, ["network_"])
 
     def __setstate__(self, state):
-        # Pickled before flip_test existed: keep predicting as it did then.
+        # Pickled before flip_test or n_peaks existed: keep predicting as it did then.
         state.setdefault("flip_test", False)
+        state.setdefault("n_peaks", 1)
         super().__setstate__(state)
 
 

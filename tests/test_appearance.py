@@ -56,6 +56,21 @@ def fitted(data):
     return small_appearance().fit(p, y)
 
 
+def test_several_grids_per_part_match_each_grid_alone(data, fitted):
+    X, y, p = data
+    other = hand_made_proposals(X, y, seed=1)
+    two = Proposals(np.concatenate([p.positions, other.positions], axis=2),
+                    np.concatenate([p.heat, other.heat], axis=2), peaks=p.peaks, depth=X,
+                    window=p.window, spacing=p.spacing, n_grids=2)
+    # each grid's patches are normalised around its part's peak, as in a one-grid proposal
+    alone = Proposals(other.positions, other.heat, peaks=p.peaks, depth=X, window=p.window,
+                      spacing=p.spacing)
+    expected = np.concatenate([fitted.match_probabilities(p),
+                               fitted.match_probabilities(alone)], axis=2)
+    np.testing.assert_allclose(fitted.match_probabilities(two), expected, rtol=1e-5,
+                               atol=1e-6)
+
+
 def test_extract_patches_matches_loop_reference():
     rng = np.random.default_rng(0)
     depth = rng.random((3, 9, 10)).astype(np.float32)

@@ -123,6 +123,19 @@ def test_refined_joints_stay_within_half_a_grid_step(data, fitted):
     np.testing.assert_array_equal(refined[..., 2], chosen[..., 2] + fitted.depth_offset_)
 
 
+def test_several_grids_refine_each_joint_on_its_own_grid(data, fitted):
+    """A second grid in front of the real one, 20 px away and with hopeless heat."""
+    (_, _), (P_test, _) = data
+    decoy = P_test.positions + [20.0, 0.0, 0.0]
+    two = Proposals(np.concatenate([decoy, P_test.positions], axis=2),
+                    np.concatenate([P_test.heat - 1000.0, P_test.heat], axis=2),
+                    peaks=P_test.peaks, depth=P_test.depth, window=WINDOW, spacing=SPACING,
+                    n_grids=2)
+    np.testing.assert_array_equal(fitted.predict_configurations(two),
+                                  fitted.predict_configurations(P_test) + WINDOW ** 2)
+    np.testing.assert_allclose(fitted.predict(two), fitted.predict(P_test), rtol=0, atol=1e-9)
+
+
 def test_subgrid_offsets_find_the_vertex_of_a_quadratic_surface():
     window = 5
     v, u = np.divmod(np.arange(window ** 2), window)

@@ -162,7 +162,25 @@ def test_proposals_shape_and_grid_layout():
     p = make_proposals(window=3, spacing=2)
     assert p.shape == (6, 3, 9) and len(p) == 6 and p.grid_shape == (3, 3)
     # Row-major: candidate i * window + j is (u0 + 2 j, v0 + 2 i).
-    assert np.array_equal(p.positions[0, 0, 5, :2] - p.grid_origin[0, 0], [4.0, 2.0])
+    assert np.array_equal(p.positions[0, 0, 5, :2] - p.grid_origin[0, 0, 0], [4.0, 2.0])
+
+
+def test_proposals_hold_several_grids_per_part():
+    p = make_proposals(window=3, spacing=2)
+    moved = p.positions + [5.0, 7.0, 0.0]
+    kwargs = dict(peaks=p.peaks, depth=p.depth, window=3, spacing=2)
+    two = Proposals(np.concatenate([p.positions, moved], axis=2),
+                    np.concatenate([p.heat, p.heat], axis=2), n_grids=2, **kwargs)
+    assert two.shape == (6, 3, 18) and two.grid_origin.shape == (6, 3, 2, 2)
+    np.testing.assert_array_equal(two.grid_origin[:, :, 0], p.grid_origin[:, :, 0])
+    np.testing.assert_array_equal(two.grid_origin[:, :, 1], p.grid_origin[:, :, 0] + [5, 7])
+    assert two[1:3].n_grids == 2 and "n_grids=2" in repr(two)
+    with pytest.raises(ValueError, match="n_grids=2 grids of window=3 imply 18"):
+        Proposals(p.positions, p.heat, n_grids=2, **kwargs)
+    broken = two.positions.copy()
+    broken[0, 0, 10, 0] += 1                     # one point of the second grid off its row
+    with pytest.raises(ValueError, match="2 row-major 3x3 grid"):
+        Proposals(broken, two.heat, n_grids=2, **kwargs)
 
 
 @pytest.mark.parametrize("key", [np.array([4, 0, 2]), slice(1, 5),
@@ -577,6 +595,27 @@ def test_heatmap_peaks_are_separated_local_maxima_strongest_first(fitted):
     np.testing.assert_array_equal(uv[0, 0, 2], uv[0, 0, 0])
     uv_all, _ = heatmap_peaks(maps[None, None].numpy(), 3, radius=1)
     np.testing.assert_allclose(uv_all[0, 0, 1], [21.5, 9.5], atol=0.6)
+
+
+def test_n_peaks_adds_one_grid_per_further_heatmap_peak(fitted, data):
+    X = data[0][:4]
+    one = fitted.transform(X)
+    three = copy.copy(fitted).set_params(n_peaks=3).transform(X)
+    cells = fitted.window ** 2
+    assert three.n_grids == 3 and three.shape == one.shape[:2] + (3 * cells,)
+    np.testing.assert_array_equal(three.positions[:, :, :cells], one.positions)
+    np.testing.assert_array_equal(three.heat[:, :, :cells], one.heat)
+    np.testing.assert_array_equal(three.peaks, one.peaks)
+    # grid g > 0 is the one-grid proposal centred on peak g, at least a grid extent away
+    extent = (fitted.window - 1) * fitted.spacing
+    uv, _ = heatmap_peaks(fitted.predict_heatmaps(X), 3, radius=extent / 4)
+    for g in (1, 2):
+        centred = fitted.transform(X, centres=uv[:, :, g])
+        np.testing.assert_array_equal(three.positions[:, :, g * cells:(g + 1) * cells],
+                                      centred.positions)
+        np.testing.assert_allclose(three.heat[:, :, g * cells:(g + 1) * cells], centred.heat)
+    with pytest.raises(ValueError, match="n_peaks must be > 0"):
+        copy.copy(fitted).set_params(n_peaks=0).transform(X)
 
 
 def test_first_heatmap_peak_is_the_proposal_grid_centre(fitted, data):
