@@ -11,7 +11,7 @@ set), all measured in the same run.
     python benchmarks/bench_pose_learners.py                       # learners at the default C
     python benchmarks/bench_pose_learners.py --sweep "C=0.003" "C=0.03" "max_cccp_iter=2"
     python benchmarks/bench_pose_learners.py --windows 17 23 29            # proposal window sizes
-    python benchmarks/bench_pose_learners.py --peaks 1 2 3                 # grids per part
+    python benchmarks/bench_pose_learners.py --peaks 1 2 3 2:13            # grids per part[:window]
     python benchmarks/bench_pose_learners.py --joint 3.0 2                 # joint training rounds
     python benchmarks/bench_pose_learners.py --subsets 100 300 1000        # structure__max_samples
     python benchmarks/bench_pose_learners.py --appearance-subsets 300 1000 # appearance__max_samples
@@ -67,9 +67,10 @@ def main():
                              "e.g. 'C=0.03' 'min_heat_weight=0.1,C=0.003'")
     parser.add_argument("--windows", nargs="*", type=int, default=None,
                         help="proposal window sizes to try (the structured stage refitted on each)")
-    parser.add_argument("--peaks", nargs="*", type=int, default=None,
-                        help="proposer n_peaks values to try (the structured stage refitted on "
-                             "each); prints the proposal recall too")
+    parser.add_argument("--peaks", nargs="*", default=None,
+                        help="proposer n_peaks values to try, each optionally with a window "
+                             "(N or N:WINDOW; the structured stage refitted on each); prints "
+                             "the proposal recall too")
     parser.add_argument("--joint", nargs=2, type=float, default=None, metavar=("LAMBDA", "ROUNDS"),
                         help="run ROUNDS rounds of joint training at weight LAMBDA instead")
     parser.add_argument("--subsets", nargs="*", type=int, default=None,
@@ -168,8 +169,10 @@ def peaks(model, X, y, X_val, y_val, counts):
     0.05 / 0.10 torso diameters.
     """
     torso = K2HGD.torso_diameter(y_val[..., :2])[:, None]
-    for count in counts:
-        proposer = copy.copy(model.proposer_).set_params(n_peaks=count)    # same network
+    for spec in counts:
+        count, _, window = spec.partition(":")
+        proposer = copy.copy(model.proposer_).set_params(                  # same network
+            n_peaks=int(count), window=int(window or model.proposer_.window))
         start = time.perf_counter()
         features = model.appearance_.transform(proposer.transform(X))
         with warnings.catch_warnings():
@@ -179,7 +182,7 @@ def peaks(model, X, y, X_val, y_val, counts):
         candidates = proposer.transform(X_val).positions[..., :2]
         nearest = np.linalg.norm(candidates - y_val[:, :, None, :2], axis=-1).min(-1) / torso
         recall = " / ".join(f"{100 * np.mean(nearest <= t):.1f}" for t in (0.05, 0.10))
-        print(f"n_peaks {count}  {seconds:6.1f} s  recall {recall}  "
+        print(f"n_peaks {count} window {proposer.window}  {seconds:6.1f} s  recall {recall}  "
               f"{_validation(proposer, model.appearance_, structure, X_val, y_val)}", flush=True)
 
 

@@ -184,9 +184,10 @@ class PartProposer(TransformerMixin, BaseEstimator):
     :meth:`transform` returns, for each part, a ``window x window`` grid of
     candidates ``spacing`` pixels apart, centred on the rounded sub-pixel
     heat-map maximum (moved inwards where the grid would leave the image).
-    With the defaults the grid spans 33x33 input pixels (17 x 17 = 289
-    candidates, 2 px apart), i.e. about 8x8 heat-map pixels. With
-    ``n_peaks > 1`` each part gets one such grid per heat-map peak.
+    With ``n_peaks > 1`` each part gets one such grid per heat-map peak. With
+    the defaults, two grids of 11 x 11 candidates 2 px apart (21 x 21 input
+    pixels, about 5 x 5 heat-map pixels, each): 242 candidates per part,
+    against the paper's single 17 x 17 = 289.
 
     Parameters
     ----------
@@ -216,18 +217,22 @@ class PartProposer(TransformerMixin, BaseEstimator):
     batch_size : int, default=20
     sigma : float, default=4.0
         Standard deviation of the target Gaussians, in input pixels.
-    window : int, default=17
-        Candidates per grid side (``window**2`` candidates per part).
+    window : int, default=11
+        Candidates per grid side (``n_peaks * window**2`` candidates per
+        part). 11, because with two peaks it did as well on validation as
+        13 to 17, at the cost of the paper's single 17 x 17 grid.
     spacing : int, default=2
         Candidate spacing, in input pixels.
-    n_peaks : int, default=1
+    n_peaks : int, default=2
         Grids per part: the first on the heat-map maximum, the others on the
         next strongest local maxima at least one grid extent
         (``(window - 1) * spacing`` pixels) from every stronger one
         (:func:`heatmap_peaks`), so that a wrong arg-max still leaves the
         true joint among the candidates and the structured stage chooses.
         Where a map has fewer peaks, the first grid is repeated. Read at
-        inference only.
+        inference only. Two, because on validation a second grid raised the
+        proposal recall and the full model's PDJ and a third added nothing
+        (``benchmarks/RESULTS.md``).
     box_size : float, default=10
         Proposal box side in pixels, stored on the :class:`Proposals`.
     max_shift : int, default=16
@@ -301,7 +306,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
 
     def __init__(self, skeleton=K2HGD, *, n_epochs="auto", solver="adam", lr=None, momentum=0.9,
                  weight_decay=5e-4,
-                 batch_size=20, sigma=4.0, window=17, spacing=2, n_peaks=1, box_size=10,
+                 batch_size=20, sigma=4.0, window=11, spacing=2, n_peaks=2, box_size=10,
                  max_shift=16,
                  width=16, validation_fraction=0.1, n_iter_no_change=3, tol=1e-3,
                  keep_heatmaps=True, flip_test=True, num_workers=0, device="auto",

@@ -243,7 +243,8 @@ def test_pipeline_with_part_proposer():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         out = pipe.fit(X, y).transform(X[:4])
-    assert isinstance(out, Proposals) and out.features.shape == (4, 19, 25, 5)
+    # the default two grids per part (n_peaks=2) of 5 x 5
+    assert isinstance(out, Proposals) and out.features.shape == (4, 19, 2 * 25, 5)
     assert out.depth.shape == (4,) + X.shape[1:]
 
 

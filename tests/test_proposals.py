@@ -56,7 +56,7 @@ def toy_depth(n, shape=SHAPE, seed=0):
 
 
 def small_proposer(**params):
-    defaults = dict(n_epochs=3, batch_size=8, window=5, spacing=2, width=4, max_shift=2,
+    defaults = dict(n_epochs=3, batch_size=8, window=5, spacing=2, n_peaks=1, width=4, max_shift=2,
                     validation_fraction=0.25, n_iter_no_change=5, device="cpu", random_state=0)
     defaults.update(params)
     return PartProposer(**defaults)
