@@ -37,6 +37,7 @@ from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 
 from structpose.appearance import PartAppearance
+from structpose.datasets.base import training_subset
 from structpose.demo import cached_depth_poses
 from structpose.estimators import PictorialStructureSVM, StructPose
 from structpose.joint import joint_round
@@ -123,7 +124,8 @@ def main():
     if args.peaks:
         return peaks(model, X[subset], y[subset], X_val, y_val, args.peaks)
     if args.joint:
-        return joint(model, X[subset], y[subset], X_val, y_val, features, *args.joint)
+        return joint(model, X[subset], y[subset], X_val, y_val, features, *args.joint,
+                     n_train=len(X))
     configs = (LEARNERS if args.sweep is None
                else {spec: _parse(spec) for spec in args.sweep})
     print(f"{'configuration':>32}  {'fit s':>6}  {'gap % per CCCP round (passes)':<40}"
@@ -215,11 +217,14 @@ def appearance_subsets(model, X, y, X_val, y_val, sizes):
               flush=True)
 
 
-def joint(model, X, y, X_val, y_val, features, weight, rounds):
+def joint(model, X, y, X_val, y_val, features, weight, rounds, *, n_train):
     """Rounds of joint training from the fitted cascade, with validation PDJ after each."""
     proposer, appearance, structure = model.proposer_, model.appearance_, model.structure_
     print(f"round 0  {_validation(proposer, appearance, structure, X_val, y_val)}")
-    labels = appearance.template_labels_[model.structure_subset_]
+    # the appearance stage's template labels are rows of its own training subset
+    learned = training_subset(n_train, appearance.max_samples, appearance.random_state)
+    row = {image: i for i, image in enumerate(learned)}
+    labels = appearance.template_labels_[[row[i] for i in model.structure_subset_]]
     for r in range(1, int(rounds) + 1):
         start = time.perf_counter()
         with warnings.catch_warnings():
