@@ -798,12 +798,19 @@ def heatmap_peaks(heatmaps, n_peaks, *, radius, stride=4, offset=1.5):
     """
     check_positive(n_peaks, "n_peaks", integer=True)
     check_positive(radius, "radius", allow_zero=True)
-    heatmaps = np.asarray(heatmaps, dtype=np.float64)
+    heatmaps = np.asarray(heatmaps)
+    if heatmaps.dtype != np.float32:
+        heatmaps = heatmaps.astype(np.float64)
     n, k, h, w = heatmaps.shape
     maps = heatmaps.reshape(n * k, h, w)
     padded = np.pad(maps, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
-    neighbours = np.max([padded[:, 1 + di:1 + di + h, 1 + dj:1 + dj + w]
-                         for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj], axis=0)
+    # the 8 neighbours' maximum, accumulated in place (no stack of 8 shifted copies)
+    neighbours = np.full_like(maps, -np.inf)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di or dj:
+                np.maximum(neighbours, padded[:, 1 + di:1 + di + h, 1 + dj:1 + dj + w],
+                           out=neighbours)
     score = np.where(maps >= neighbours, maps, -np.inf).reshape(n * k, -1)
     rows, cols = np.divmod(np.arange(h * w), w)
     uv = np.empty((n * k, n_peaks, 2))
