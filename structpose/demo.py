@@ -102,8 +102,9 @@ def _noting_convergence(fit, *args, say):
     """``fit(*args)``, its ``ConvergenceWarning`` printed as a note between the progress bars.
 
     With the defaults the FCN stops at its budget of images seen while its
-    validation loss still falls; that is the documented schedule, said once
-    in a line instead of as a traceback-like warning. Other warnings pass.
+    validation loss still falls; that is the documented schedule, said in a
+    line instead of as a warning with its source line (the quick demo's
+    capped learners likewise). Other warnings pass.
     """
     from sklearn.exceptions import ConvergenceWarning
 
@@ -228,9 +229,10 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
         "and on the heat feature alone")
     subset = model.structure_subset_
     train_features = model.appearance_.transform(model.proposer_.transform(X[subset]))
-    unary_only = clone(structure).set_params(pairwise=False).fit(train_features, y[subset])
-    heat_only = clone(structure).set_params(unary_features=["heat"]).fit(train_features,
-                                                                         y[subset])
+    unary_only = _noting_convergence(clone(structure).set_params(pairwise=False).fit,
+                                     train_features, y[subset], say=say)
+    heat_only = _noting_convergence(clone(structure).set_params(unary_features=["heat"]).fit,
+                                    train_features, y[subset], say=say)
 
     say("[3/3] evaluating on the hard test set")
     n = len(X_test)
