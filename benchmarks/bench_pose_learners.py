@@ -67,7 +67,8 @@ def main():
                         help="structure parameters to try instead of the learners, "
                              "e.g. 'C=0.03' 'min_heat_weight=0.1,C=0.003'")
     parser.add_argument("--windows", nargs="*", type=int, default=None,
-                        help="proposal window sizes to try (the structured stage refitted on each)")
+                        help="proposal window sizes to try (the structured stage refitted on each; "
+                             "prints the proposal recall too)")
     parser.add_argument("--peaks", nargs="*", default=None,
                         help="proposer n_peaks values to try, each optionally with a window "
                              "(N or N:WINDOW; the structured stage refitted on each); prints "
@@ -119,10 +120,10 @@ def main():
         return subsets(model, X, y, X_val, y_val, args.subsets)
     if args.appearance_subsets:
         return appearance_subsets(model, X, y, X_val, y_val, args.appearance_subsets)
-    if args.windows:
-        return windows(model, X[subset], y[subset], X_val, y_val, args.windows)
-    if args.peaks:
-        return peaks(model, X[subset], y[subset], X_val, y_val, args.peaks)
+    if args.windows or args.peaks:
+        settings = ({f"window {w:>3}": dict(window=w) for w in args.windows} if args.windows
+                    else _peak_settings(args.peaks, model.proposer_.window))
+        return proposer_settings(model, X[subset], y[subset], X_val, y_val, settings)
     if args.joint:
         return joint(model, X[subset], y[subset], X_val, y_val, features, *args.joint,
                      n_train=len(X))
@@ -144,48 +145,48 @@ def main():
               f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f})", flush=True)
 
 
-def _validation(proposer, appearance, structure, X_val, y_val):
-    pred = structure.predict(appearance.transform(proposer.transform(X_val)))
+def _validation(proposer, appearance, structure, X_val, y_val, proposals=None):
+    """Validation PDJ and gross errors, as printed; ``proposals``: ``X_val``'s, if already made."""
+    proposals = proposer.transform(X_val) if proposals is None else proposals
+    pred = structure.predict(appearance.transform(proposals))
     _, pdj = pdj_curve(y_val, pred, PAPER_THRESHOLDS)
     gross = np.mean(normalised_errors(y_val, pred) > 0.2)
     return f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f}), gross {100 * gross:.1f} %"
 
 
-def windows(model, X, y, X_val, y_val, sizes):
-    """The full model's validation PDJ with each proposal window size (networks unchanged)."""
-    for window in sizes:
-        proposer = copy.copy(model.proposer_).set_params(window=window)    # same network
-        start = time.perf_counter()
-        features = model.appearance_.transform(proposer.transform(X))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            structure = clone(model.structure_).fit(features, y)
-        print(f"window {window:>3}  {time.perf_counter() - start:6.1f} s  "
-              f"{_validation(proposer, model.appearance_, structure, X_val, y_val)}", flush=True)
+def proposer_settings(model, X, y, X_val, y_val, settings):
+    """Validation PDJ and proposal recall per proposer setting (networks unchanged).
 
-
-def peaks(model, X, y, X_val, y_val, counts):
-    """Validation PDJ and proposal recall with ``n_peaks`` grids per part (networks unchanged).
-
-    The recall is the fraction of joints with a candidate of their part within
-    0.05 / 0.10 torso diameters.
+    ``settings`` maps a printed label to ``PartProposer`` parameters; the
+    structured stage is refitted on each. The recall is the fraction of
+    joints with a candidate of their part within 0.05 / 0.10 torso diameters.
     """
     torso = K2HGD.torso_diameter(y_val[..., :2])[:, None]
-    for spec in counts:
-        count, _, window = spec.partition(":")
-        proposer = copy.copy(model.proposer_).set_params(                  # same network
-            n_peaks=int(count), window=int(window or model.proposer_.window))
+    for label, params in settings.items():
+        proposer = copy.copy(model.proposer_).set_params(**params)        # same network
         start = time.perf_counter()
         features = model.appearance_.transform(proposer.transform(X))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             structure = clone(model.structure_).fit(features, y)
         seconds = time.perf_counter() - start
-        candidates = proposer.transform(X_val).positions[..., :2]
-        nearest = np.linalg.norm(candidates - y_val[:, :, None, :2], axis=-1).min(-1) / torso
+        proposals = proposer.transform(X_val)
+        nearest = np.linalg.norm(proposals.positions[..., :2] - y_val[:, :, None, :2],
+                                 axis=-1).min(-1) / torso
         recall = " / ".join(f"{100 * np.mean(nearest <= t):.1f}" for t in (0.05, 0.10))
-        print(f"n_peaks {count} window {proposer.window}  {seconds:6.1f} s  recall {recall}  "
-              f"{_validation(proposer, model.appearance_, structure, X_val, y_val)}", flush=True)
+        print(f"{label}  {seconds:6.1f} s  recall {recall}  "
+              f"{_validation(proposer, model.appearance_, structure, X_val, y_val, proposals)}",
+              flush=True)
+
+
+def _peak_settings(specs, window):
+    """``--peaks`` specs ``N`` or ``N:WINDOW`` as proposer settings (``window``: the default)."""
+    settings = {}
+    for spec in specs:
+        count, _, size = spec.partition(":")
+        params = dict(n_peaks=int(count), window=int(size or window))
+        settings[f"n_peaks {params['n_peaks']} window {params['window']}"] = params
+    return settings
 
 
 def subsets(model, X, y, X_val, y_val, sizes):
