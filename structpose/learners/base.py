@@ -298,12 +298,12 @@ class BaseSSVM(BaseEstimator):
             idx = np.arange(model.n_samples(Y))
         n_chunks = min(len(idx), max(1, joblib.effective_n_jobs(self.n_jobs)))
         self.n_oracle_calls_ += len(idx)
-        if n_chunks == 1 and every:     # no copies of the data
-            return _oracle_chunk(model, X, Y, w, psi_true)
-        chunks = np.array_split(idx, n_chunks)
         if n_chunks == 1:
+            if every:                   # the data as given, not copies of it
+                return _oracle_chunk(model, X, Y, w, psi_true)
             return _oracle_chunk(model, model.take(X, idx), model.take(Y, idx), w,
                                  psi_true[idx])
+        chunks = np.array_split(idx, n_chunks)
         # threads by default: the DP is NumPy-bound and X need not be copied;
         # an explicit joblib.parallel_config(backend=...) (dask, loky) overrides
         parts = joblib.Parallel(n_jobs=self.n_jobs, prefer="threads")(

@@ -108,9 +108,7 @@ class DualCoordinateSSVM(BaseSSVM):
         index, value = dual["index"], dual["value"]
         sample, slot = np.nonzero(dual["rows"] >= 0)
         held = dual["rows"][sample, slot]
-        planes = np.zeros((len(held), shift.shape[1]))
-        # added, not put: the padding may repeat a column (with zero values)
-        np.add.at(planes, (np.arange(len(held))[:, None], index[held]), value[held])
+        planes = _dense_rows(index[held], value[held], shift.shape[1])
         index, value = _store(index.copy(), value.copy(), held, planes + shift[sample])
         return dict(dual, index=index, value=value)
 
@@ -201,9 +199,8 @@ def _store(index, value, at, planes):
     d = planes.shape[1]
     width = int(np.count_nonzero(planes, axis=1).max(initial=0))
     if width > index.shape[1] and 2 * width > d and index.shape[1] < d:
-        dense = np.zeros((len(index), d))
-        np.add.at(dense, (np.arange(len(index))[:, None], index), value)
-        index, value = np.broadcast_to(np.arange(d, dtype=index.dtype), dense.shape).copy(), dense
+        value = _dense_rows(index, value, d)
+        index = np.broadcast_to(np.arange(d, dtype=index.dtype), value.shape).copy()
     elif width > index.shape[1]:
         grow = width - index.shape[1]
         index = np.concatenate([index, np.zeros((len(index), grow), dtype=index.dtype)], axis=1)
@@ -213,6 +210,14 @@ def _store(index, value, at, planes):
     else:
         _compact(planes, at, index, value)
     return index, value
+
+
+def _dense_rows(index, value, d):
+    """Pool rows as dense planes, shape (len(index), d)."""
+    out = np.zeros((len(index), d))
+    # added, not put: the padding may repeat a column (with zero values)
+    np.add.at(out, (np.arange(len(index))[:, None], index), value)
+    return out
 
 
 @numba.njit(cache=True)
