@@ -88,11 +88,16 @@ def main():
     parser.add_argument("--n-train", type=int, default=1000,
                         help="training images (default 1,000, the demo's size when the sweeps in "
                              "RESULTS.md ran; the demo now trains on 10,000)")
+    parser.add_argument("--validation-seed", type=int, default=12345,
+                        help="seed of the 200 hard validation images (default 12345; another "
+                             "seed gives a second validation set, never the demo's test seed 1)")
     parser.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     args = parser.parse_args()
     n_train, n_val = (60, 20) if args.quick else (args.n_train, 200)
     X, y = cached_depth_poses(n_train, difficulty="normal", random_state=0, n_jobs=-1)
-    X_val, y_val = cached_depth_poses(n_val, difficulty="hard", random_state=12345)
+    if args.validation_seed == 1:
+        parser.error("--validation-seed 1 is the demo's test set")
+    X_val, y_val = cached_depth_poses(n_val, difficulty="hard", random_state=args.validation_seed)
 
     if args.model:
         model = joblib.load(args.model)

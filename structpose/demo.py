@@ -154,7 +154,8 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     estimator; the ablation rows reuse its fitted stages: the FCN's arg-max
     (``proposer_.predict``), and clones of its structured stage refitted on
     the same appearance features without pairwise terms ("FCN+MatchNet")
-    and on the heat feature alone for dense inference ("Dense PS"). The
+    and on the heat feature alone, one type per part, for dense inference
+    ("Dense PS"). The
     "Full, joint" row is the same estimator with ``joint_rounds`` rounds of
     inference-embedded joint training (its trained networks come from a
     cache, so only the structured stage and the joint rounds are fitted
@@ -231,8 +232,10 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     train_features = model.appearance_.transform(model.proposer_.transform(X[subset]))
     unary_only = _noting_convergence(clone(structure).set_params(pairwise=False).fit,
                                      train_features, y[subset], say=say)
-    heat_only = _noting_convergence(clone(structure).set_params(unary_features=["heat"]).fit,
-                                    train_features, y[subset], say=say)
+    # dense inference scores the heat maps alone, with one type per part
+    heat_only = _noting_convergence(
+        clone(structure).set_params(unary_features=["heat"], n_types=1).fit,
+        train_features, y[subset], say=say)
 
     say("[3/3] evaluating on the hard test set")
     n = len(X_test)

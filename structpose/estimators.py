@@ -33,6 +33,7 @@ from .learners.base import BaseSSVM
 from .learners.latent import LatentSSVM
 from .metrics import PAPER_THRESHOLDS, average_pdj_score
 from .models import PictorialStructure
+from .models.pictorial import cluster_offsets
 from .skeleton import K2HGD, Skeleton
 from .utils.launch import torchrun_rank
 from .utils.validation import (check_bool, check_choice, check_consistent_samples,
@@ -103,6 +104,16 @@ class PictorialStructureSVM(BaseEstimator):
     pairwise : bool, default=True
         ``False`` drops the deformation terms: each part then takes its best
         unary candidate (the paper's "FCN + MatchNet" ablation).
+    n_types : int, default=4
+        Mixture types per part (Yang & Ramanan's flexible mixtures): each
+        type has its own unary weights, its own deformation around a rest
+        offset from the parent (k-means centres of the training offsets, see
+        :func:`~structpose.models.pictorial.cluster_offsets`) and a
+        co-occurrence weight with its parent's type; types are latent, and
+        inference is exact DP over (candidate, type) states at about
+        ``n_types`` times the cost. One quadratic per edge cannot hold arms
+        both raised and lowered; 4 was best of 1 to 5 on two validation sets
+        (``benchmarks/RESULTS.md``). One type per part without ``pairwise``.
     unary_features : list of str, default=None
         Names of the proposal features to use (``None``: all; ``["heat"]`` uses
         the FCN score alone). Proposals without features provide ``"heat"``.
@@ -160,10 +171,18 @@ class PictorialStructureSVM(BaseEstimator):
     learner_ : LatentSSVM
         The fitted CCCP learner; ``learner_.rounds_`` holds each round's
         certified relative duality gap.
-    coef_ : ndarray of shape (n_parts * n_features + (n_parts - 1) * 6,)
+    coef_ : ndarray of shape (model_.size_joint_feature,)
     unary_coef_ : ndarray of shape (n_parts, n_features)
+        ``(n_parts, n_types, n_features)`` with several types.
     deformation_ : ndarray of shape (n_parts - 1, 6)
-        In ``skeleton.edges`` order, model-frame (decimetre) units.
+        In ``skeleton.edges`` order, model-frame (decimetre) units;
+        ``(n_parts - 1, n_types, 6)`` with several types, measured from
+        ``type_offsets_``.
+    cooccurrence_ : ndarray of shape (n_parts - 1, n_types, n_types) or None
+        Weight of each (parent type, child type) pair per edge; None with one type.
+    type_offsets_ : ndarray of shape (n_parts - 1, n_types, 3) or None
+        Rest offset of each edge's child from its parent per type (model
+        frame, relative to the anchors); None with one type.
     depth_offset_ : ndarray of shape (n_parts,)
         Joint-centre minus surface depth, metres.
     anchors_ : ndarray of shape (n_parts, 3)
@@ -176,7 +195,7 @@ class PictorialStructureSVM(BaseEstimator):
     """
 
     def __init__(self, skeleton=K2HGD, *, learner="dual_cd", C=0.01, loss="distance", tau=0.2,
-                 loss_scale=0.1, loss_dims=2, latent_radius=0.05, pairwise=True,
+                 loss_scale=0.1, loss_dims=2, latent_radius=0.05, pairwise=True, n_types=4,
                  unary_features=None, min_deformation=0.001, min_heat_weight=0.2,
                  max_cccp_iter=5, max_iter=None, tol=None, warm_start=False, max_samples=300,
                  inference="auto", refine=True, camera=None, n_jobs=None, random_state=None,
@@ -190,6 +209,7 @@ class PictorialStructureSVM(BaseEstimator):
         self.loss_dims = loss_dims
         self.latent_radius = latent_radius
         self.pairwise = pairwise
+        self.n_types = n_types
         self.unary_features = unary_features
         self.min_deformation = min_deformation
         self.min_heat_weight = min_heat_weight
@@ -222,6 +242,11 @@ class PictorialStructureSVM(BaseEstimator):
             raise ValueError(f"loss_dims must be 2 or 3, got {self.loss_dims!r}")
         check_positive(self.latent_radius, "latent_radius", allow_zero=True)
         check_bool(self.pairwise, "pairwise")
+        check_positive(self.n_types, "n_types", integer=True)
+        if self.n_types > 1 and self.pairwise and self.loss == "binarised_mse":
+            raise ValueError(f"loss='binarised_mse' needs n_types=1 (mixture types need a "
+                             f"decomposable loss, 'distance' or 'hamming'); got "
+                             f"n_types={self.n_types}")
         check_bool(self.warm_start, "warm_start")
         check_bool(self.refine, "refine")
         if self.unary_features is not None:
@@ -371,17 +396,21 @@ class PictorialStructureSVM(BaseEstimator):
         root = self.skeleton.root
         anchors = np.mean(Z - Z[:, root:root + 1], axis=0)
         X, feature_names = self._model_inputs(proposals, anchors)
-        init = None
-        if (self.warm_start and getattr(self, "feature_names_", None) == feature_names
-                and self.coef_.shape[0] > 0):
-            init = self.coef_
+        type_offsets = None
+        if self.pairwise and self.n_types > 1:
+            type_offsets = cluster_offsets(Z - anchors, self.skeleton, self.n_types,
+                                           random_state=self.random_state)
         model = PictorialStructure(
             self.skeleton, loss=self.loss, tau=self.tau, scale=self.loss_scale / MODEL_UNIT,
             loss_dims=self.loss_dims,
             min_deformation=self.min_deformation if self.pairwise else None,
             min_unary=self._min_unary(feature_names),
             latent_radius=self.latent_radius / MODEL_UNIT, pairwise=self.pairwise,
-            method=self.inference)
+            method=self.inference, type_offsets=type_offsets)
+        init = None
+        if (self.warm_start and getattr(self, "feature_names_", None) == feature_names
+                and self.model_.n_types == model.n_types and self.coef_.shape[0] > 0):
+            init = self.coef_
         learner = LatentSSVM(self._make_learner(model), max_cccp_iter=self.max_cccp_iter,
                              verbose=self.verbose).fit(X, Z - anchors, init=init)
         # assigned only now: a failed fit leaves a fitted estimator as it was
@@ -391,8 +420,10 @@ class PictorialStructureSVM(BaseEstimator):
         self.learner_ = learner
         self.model_ = learner.model_
         self.coef_ = learner.coef_
-        self.unary_coef_, self.deformation_ = (a.copy() for a in
-                                               self.model_.split_weights(self.coef_))
+        weights = [a.copy() for a in self.model_.split_weights(self.coef_)]
+        self.unary_coef_, self.deformation_ = weights[:2]
+        self.cooccurrence_ = weights[2] if len(weights) > 2 else None
+        self.type_offsets_ = type_offsets
         return self
 
     def _inference_inputs(self, proposals):
@@ -408,7 +439,7 @@ class PictorialStructureSVM(BaseEstimator):
     def predict_configurations(self, proposals):
         """Best candidate index of every part, int ndarray of shape (n_samples, n_parts)."""
         _, X = self._inference_inputs(proposals)
-        return self.model_.batch_inference(X, self.coef_)
+        return self.model_.candidate_indices(X, self.model_.batch_inference(X, self.coef_))
 
     def predict(self, proposals):
         """Joint positions.
@@ -429,6 +460,7 @@ class PictorialStructureSVM(BaseEstimator):
             configs, max_marginals = self.model_.batch_max_marginals(X, self.coef_)
         else:
             configs = self.model_.batch_inference(X, self.coef_)
+        configs = self.model_.candidate_indices(X, configs)
         chosen = np.take_along_axis(proposals.positions, configs[..., None, None], axis=2)[:, :, 0]
         if self.refine:
             window, cells = proposals.window, proposals.window ** 2
@@ -466,6 +498,8 @@ class PictorialStructureSVM(BaseEstimator):
         """
         check_is_fitted(self, "coef_")
         proposals = check_proposals(proposals)
+        if self.model_.n_types > 1:
+            raise ValueError("predict_dense needs a model with one type per part (n_types=1)")
         if self.feature_names_ != ["heat"]:
             raise ValueError("predict_dense needs a model fitted with unary_features=['heat'], "
                              f"this one uses {self.feature_names_}")
@@ -495,6 +529,14 @@ class PictorialStructureSVM(BaseEstimator):
             joints[i, :, 1] = offset + stride * r
             joints[i, :, 2] = cell_depth[i, r, c] + self.depth_offset_
         return joints
+
+    def __setstate__(self, state):
+        # Pickled before mixture types existed: one type, as it was fitted.
+        state.setdefault("n_types", 1)
+        if "coef_" in state:
+            state.setdefault("cooccurrence_", None)
+            state.setdefault("type_offsets_", None)
+        super().__setstate__(state)
 
     def score(self, proposals, joints):
         """Mean PDJ over the paper's thresholds (0.05, 0.10, 0.15, 0.20)."""

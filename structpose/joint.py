@@ -38,8 +38,7 @@ import torch.nn.functional as F
 
 from ._torch import resolve_device, seeded
 from .appearance import box_iou
-from .inference import loss_augmented_max_sum
-from .nn import structured_hinge
+from .nn import mixture_hinge, structured_hinge
 
 __all__ = ["joint_round", "structured_objective"]
 
@@ -65,10 +64,26 @@ def _objective(structure, X, Y):
     return objective, (objective - 0.5 * w @ w) / (learner.C * len(Y))
 
 
-def _hinge_options(structure, positions):
+def _typed_weights(structure):
+    """The fitted unary weights as (K, T, d): one type is ``T = 1``."""
+    w = structure.unary_coef_
+    return w[:, None] if w.ndim == 2 else w
+
+
+def _hinge(structure, unary, positions, Y):
+    """Structured hinge (B,) of typed unaries (B, K, T, n) under the fitted model.
+
+    ``Y`` (B, 2, K): the imputed targets and the loss references.
+    """
     model = structure.model_
-    return dict(loss=model.loss, scale=model.scale, tau=model.tau, method=model.method,
-                loss_positions=positions[..., :model.loss_dims])
+    options = dict(loss=model.loss, scale=model.scale, reference=Y[:, 1],
+                   loss_positions=positions[..., :model.loss_dims])
+    if model.n_types == 1:
+        return structured_hinge(unary[:, :, 0], positions, structure.deformation_,
+                                structure.skeleton, Y[:, 0], tau=model.tau, method=model.method,
+                                **options)
+    return mixture_hinge(unary, positions, structure.deformation_, structure.cooccurrence_,
+                         structure.skeleton, Y[:, 0], offsets=model.type_offsets, **options)
 
 
 def _bilinear(maps, uv):
@@ -106,27 +121,24 @@ def _fcn_step(proposer, X, y, proposals, structure, model_X, Y, *, weight, lr, b
     """Fine-tune a copy of the FCN; returns it and the round's mean (MSE, hinge)."""
     positions, features = model_X
     names = structure.feature_names_
-    w = structure.unary_coef_
+    w = _typed_weights(structure)
     heat = names.index("heat")
-    rest = np.einsum("bknd,kd->bkn", np.delete(features, heat, -1), np.delete(w, heat, 1))
-    w_heat = torch.tensor(w[:, heat], device=device)
+    rest = np.einsum("bknd,ktd->bktn", np.delete(features, heat, -1), np.delete(w, heat, 2))
+    w_heat = torch.tensor(w[:, :, heat], device=device)
     uv = torch.from_numpy(proposals.positions[..., :2])
     joints = torch.from_numpy(np.stack([np.clip(y[..., 0], 0, X.shape[2] - 1),
                                         np.clip(y[..., 1], 0, X.shape[1] - 1)], -1)).float()
     network = copy.deepcopy(proposer.network_).to(device).eval()
     optimizer = torch.optim.Adam(network.parameters(), lr=lr)
-    options = _hinge_options(structure, positions)
     totals = np.zeros(2)
     for batch in _batches(len(X), batch_size, generator):
         images = torch.from_numpy(np.require(X[batch], requirements="W"))[:, None].to(device)
         maps = network(images)
         mse = proposer._heatmap_loss(maps, joints[batch].to(device))
+        heat_maps = _bilinear(maps.double(), uv[batch].to(device))
         unary = (torch.from_numpy(rest[batch]).to(device)
-                 + w_heat[None, :, None] * _bilinear(maps.double(), uv[batch].to(device)))
-        hinge = structured_hinge(unary, positions[batch], structure.deformation_,
-                                 structure.skeleton, Y[batch, 0], reference=Y[batch, 1],
-                                 **{k: (v[batch] if k == "loss_positions" else v)
-                                    for k, v in options.items()})
+                 + w_heat[None, :, :, None] * heat_maps[:, :, None])
+        hinge = _hinge(structure, unary, positions[batch], Y[batch])
         loss = mse + weight * hinge.mean()
         optimizer.zero_grad()
         loss.backward()
@@ -143,27 +155,26 @@ def _appearance_step(appearance, proposals, y, labels, structure, model_X, Y, *,
     """Fine-tune a copy of the two-tower network; returns it and the mean (CE, hinge)."""
     positions, features = model_X
     names = structure.feature_names_
-    w = structure.unary_coef_
+    w = _typed_weights(structure)
     n_templates = appearance.templates_.shape[1]
     match_cols = [names.index(f"match_{t}") for t in range(n_templates)]
-    # per-template weight of a probability: its own feature and the sum feature
-    w_match = w[:, match_cols] + (w[:, [names.index("match_sum")]]
-                                  if "match_sum" in names else 0.0)
-    w_match_t = torch.tensor(w_match, device=device)
-    unary_all = np.einsum("bknd,kd->bkn", features, w)
+    # per-template weight of a probability (per part and type): its own feature and the sum
+    w_match = w[:, :, match_cols] + (w[:, :, [names.index("match_sum")]]
+                                     if "match_sum" in names else 0.0)
+    w_match_t = torch.tensor(w_match, device=device)                      # (K, types, T)
+    unary_all = np.einsum("bknd,ktd->bktn", features, w)
+    n = features.shape[2]
     network = copy.deepcopy(appearance.network_).to(device).eval()
     optimizer = torch.optim.SGD(network.parameters(), lr=lr, momentum=appearance.momentum)
     templates = torch.from_numpy(appearance.templates_).to(device)       # (K, T, p, p)
     K, T, p = templates.shape[0], templates.shape[1], templates.shape[2]
-    options = _hinge_options(structure, positions)
     parts = np.arange(K)
     totals = np.zeros(2)
     for batch in _batches(len(y), batch_size, generator):
-        opts = {k: (v[batch] if k == "loss_positions" else v) for k, v in options.items()}
-        y_hat, _ = loss_augmented_max_sum(unary_all[batch], positions[batch],
-                                          structure.deformation_, structure.skeleton,
-                                          Y[batch, 1], **opts)
-        chosen = np.stack([y_hat, Y[batch, 0]], axis=-1)                 # (B, K, 2)
+        y_hat = structure.model_.batch_loss_augmented_inference(
+            (positions[batch], features[batch]), Y[batch], structure.coef_)
+        states = np.stack([y_hat, Y[batch, 0]], axis=-1)                 # (B, K, 2)
+        types, chosen = np.divmod(states, n)
         B = len(batch)
         image = np.broadcast_to(batch[:, None, None], chosen.shape)
         part = np.broadcast_to(parts[None, :, None], chosen.shape)
@@ -174,14 +185,15 @@ def _appearance_step(appearance, proposals, y, labels, structure, model_X, Y, *,
         emb_t = network.embed(templates.reshape(K * T, 1, p, p)).flatten(1).reshape(K, T, -1)
         logits = network.match_logits(emb.reshape(B, K, 2, 1, -1), emb_t[None, :, None])
         probability = logits.softmax(-1)[..., 1]                         # (B, K, 2, T)
-        contribution = (probability.double() * w_match_t[None, :, None]).sum(-1)
-        unary = torch.from_numpy(unary_all[batch]).to(device)
-        index = torch.from_numpy(chosen).to(device)
-        # same values as the fixed features; a gradient path at the two candidates
+        weights = w_match_t[torch.from_numpy(np.ascontiguousarray(part)).to(device),
+                            torch.from_numpy(types).to(device)]          # (B, K, 2, T)
+        contribution = (probability.double() * weights).sum(-1)
+        unary = torch.from_numpy(unary_all[batch]).to(device).reshape(B, K, -1)
+        index = torch.from_numpy(states).to(device)
+        # same values as the fixed features; a gradient path at the two states
         unary = unary.scatter_add(2, index, contribution - contribution.detach())
-        hinge = structured_hinge(unary, positions[batch], structure.deformation_,
-                                 structure.skeleton, Y[batch, 0], reference=Y[batch, 1],
-                                 **opts)
+        hinge = _hinge(structure, unary.reshape(unary_all[batch].shape), positions[batch],
+                       Y[batch])
         target = torch.from_numpy(box_iou(uv, np.rint(y[batch, :, None, :2]),
                                           proposals.box_size) > appearance.iou_threshold)
         gt_template = torch.from_numpy(np.broadcast_to(labels[batch][:, :, None],

@@ -12,6 +12,9 @@ Two per-image losses over the unary scores of a tree pictorial structure
   subgradient given by the maximiser ``y_hat``: ``onehot(y_hat) -
   onehot(y_true)`` on the unaries, ``-(psi(y_hat) - psi(y_true))`` on the
   deformation weights; it is the gradient wherever the maximiser is unique.
+* :func:`mixture_hinge`: the same hinge for mixture types (states ``t * n +
+  i``, :mod:`structpose.inference.mixture`), with a gradient on the typed
+  unaries ``onehot(s_hat) - onehot(s_true)``.
 * :func:`crf_loss` / :class:`StructuredCRFLoss`: its smooth sibling, the
   negative log-likelihood of the tree CRF at temperature ``T``,
   ``T log Z_T - s(y_true)``, optionally softmax-margin (a decomposable loss
@@ -43,12 +46,14 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-from .inference import configuration_score, loss_augmented_max_sum, part_losses, tree_marginals
-from .inference._validation import (check_configs, check_skeleton, check_temperature,
-                                    check_tree_inputs)
+from .inference import (configuration_score, loss_augmented_max_sum, mixture_max_sum,
+                        mixture_score, part_losses, tree_marginals)
+from .inference._validation import (check_configs, check_mixture_inputs, check_skeleton,
+                                    check_temperature, check_tree_inputs)
 from .inference.losses import DECOMPOSABLE_LOSSES, LOSSES
 
-__all__ = ["structured_hinge", "crf_loss", "StructuredHinge", "StructuredCRFLoss"]
+__all__ = ["structured_hinge", "mixture_hinge", "crf_loss", "StructuredHinge",
+           "StructuredCRFLoss"]
 
 
 def _host(tensor):
@@ -239,6 +244,89 @@ def structured_hinge(unary, positions, deformation, skeleton, y_true, *, loss="h
                "reference": None if reference is None else _constant(reference, "reference")}
     return _StructuredHinge.apply(unary, _deformation_tensor(deformation), positions,
                                   check_skeleton(skeleton), y_true, options)
+
+
+class _MixtureHinge(torch.autograd.Function):
+    """Autograd function of :func:`mixture_hinge` (a gradient for the unaries only)."""
+
+    @staticmethod
+    def forward(ctx, unary, positions, deformation, cooccurrence, skeleton, y_true, options):
+        u, pos, W, co, offsets, skeleton = check_mixture_inputs(
+            _host(unary), positions, deformation, cooccurrence, options["offsets"], skeleton)
+        B, K, T, n = u.shape
+        y_true = check_configs(y_true, B, K, T * n, name="y_true")
+        if y_true.shape != (B, K):
+            raise ValueError(f"y_true must have shape ({B}, {K}), got {y_true.shape}")
+        flat = u.reshape(B, K, T * n)
+        if not np.isfinite(np.take_along_axis(flat, y_true[:, :, None], axis=2)).all():
+            raise ValueError("y_true selects unavailable states (-inf unary)")
+        reference = y_true % n if options["reference"] is None else check_configs(
+            options["reference"], B, K, n, name="reference")
+        loss_pos = pos if options["loss_positions"] is None else options["loss_positions"]
+        losses = part_losses(loss_pos, reference, options["loss"], scale=options["scale"])
+        y_hat, augmented = mixture_max_sum(u + losses[:, :, None], pos, W, co, skeleton,
+                                           offsets=offsets)
+        hinge = augmented - mixture_score(u, pos, W, co, skeleton, y_true, offsets=offsets)
+        ctx.unary_meta = {"device": unary.device, "dtype": unary.dtype}
+        ctx.shape = u.shape
+        ctx.configs = y_hat, y_true
+        return torch.from_numpy(hinge).to(**ctx.unary_meta)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        (y_hat, y_true), (B, K, T, n) = ctx.configs, ctx.shape
+        direction = (_one_hot(y_hat, T * n) - _one_hot(y_true, T * n)).reshape(B, K, T, n)
+        grad_unary = torch.from_numpy(_host(grad)[:, None, None, None] * direction)
+        return (grad_unary.to(**ctx.unary_meta),) + (None,) * 6
+
+
+def mixture_hinge(unary, positions, deformation, cooccurrence, skeleton, y_true, *,
+                  offsets=None, loss="hamming", scale=None, loss_positions=None,
+                  reference=None):
+    """Structured hinge of a mixture-type tree, ``max_s [loss + s(s)] - s(y_true)`` per image.
+
+    Parameters
+    ----------
+    unary : torch.Tensor of shape (B, K, T, n)
+        Typed candidate scores (any float dtype, CPU or CUDA); the only input
+        that gets a gradient.
+    positions : array-like of shape (B, K, n, 3)
+    deformation : array-like of shape (K - 1, T, 6)
+    cooccurrence : array-like of shape (K - 1, T, T)
+    skeleton : Skeleton or parents sequence
+    y_true : array-like of int, shape (B, K)
+        Target state ``t * n + i`` per part (must have a finite unary).
+    offsets : array-like of shape (K - 1, T, 3), default=None
+        As in :func:`~structpose.inference.mixture.mixture_max_sum` (all
+        constants, like ``positions``).
+    loss : {"hamming", "distance"}, default="hamming"
+        A decomposable loss of the candidates (types cost nothing).
+    scale, loss_positions
+        As in :func:`structured_hinge`.
+    reference : array-like of int, shape (B, K), default=None
+        Candidate indices the loss is measured against; None: the candidates
+        of ``y_true``.
+
+    Returns
+    -------
+    hinge : torch.Tensor of shape (B,)
+        >= 0, on the device and in the dtype of ``unary``; its backward gives
+        the subgradient of the maximiser (the tie rule of
+        :mod:`structpose.inference.mixture`).
+    """
+    _check_unary(unary)
+    if loss not in DECOMPOSABLE_LOSSES:
+        raise ValueError(f"loss must be a decomposable loss, one of {DECOMPOSABLE_LOSSES}, for "
+                         f"mixture types, got {loss!r}")
+    options = {"loss": loss, "scale": _constant(scale, "scale"),
+               "loss_positions": _constant(loss_positions, "loss_positions"),
+               "offsets": _constant(offsets, "offsets"),
+               "reference": None if reference is None else _constant(reference, "reference")}
+    return _MixtureHinge.apply(unary, _constant(positions, "positions"),
+                               _constant(deformation, "deformation"),
+                               _constant(cooccurrence, "cooccurrence"),
+                               check_skeleton(skeleton), _constant(y_true, "y_true"), options)
 
 
 def crf_loss(unary, positions, deformation, skeleton, y_true, *, temperature=1.0, loss=None,

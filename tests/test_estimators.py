@@ -92,10 +92,13 @@ def test_unary_only_model_takes_each_parts_best_unary(data):
 def test_learned_attributes(data, fitted):
     (P, y), _ = data
     K = K2HGD.n_joints
-    assert fitted.feature_names_ == ["heat"]
-    assert fitted.unary_coef_.shape == (K, 1) and fitted.deformation_.shape == (K - 1, 6)
-    assert (fitted.deformation_[:, 1::2] >= fitted.min_deformation).all()
-    assert (fitted.unary_coef_[:, 0] >= fitted.min_heat_weight).all()
+    T = fitted.n_types
+    assert fitted.feature_names_ == ["heat"] and T == 4
+    assert fitted.unary_coef_.shape == (K, T, 1) and fitted.deformation_.shape == (K - 1, T, 6)
+    assert fitted.cooccurrence_.shape == (K - 1, T, T)
+    assert fitted.type_offsets_.shape == (K - 1, T, 3)
+    assert (fitted.deformation_[..., 1::2] >= fitted.min_deformation).all()
+    assert (fitted.unary_coef_[..., 0] >= fitted.min_heat_weight).all()
     # joint centres lie behind the visible surface by roughly a body radius
     assert ((fitted.depth_offset_ > 0) & (fitted.depth_offset_ < 0.2)).all()
     np.testing.assert_allclose(fitted.anchors_[K2HGD.root], 0.0)
@@ -226,8 +229,13 @@ def test_bad_input(data, fitted):
         model.predict_dense(two)
     with pytest.raises(ValueError, match="proposals carry features"):
         model.predict(P)
-    with pytest.raises(ValueError, match="carry no heat maps"):
+    with pytest.raises(ValueError, match="n_types=1"):
         fitted.predict_dense(P)
+    one = PictorialStructureSVM(n_types=1, learner="frank_wolfe", max_iter=2, max_cccp_iter=1)
+    with pytest.warns(Warning):
+        one.fit(P, y)
+    with pytest.raises(ValueError, match="carry no heat maps"):
+        one.predict_dense(P)
 
 
 def test_learner_instance_is_cloned(data):

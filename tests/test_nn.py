@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from structpose.inference import brute_force_max_sum, configuration_loss, configuration_score
-from structpose.nn import StructuredCRFLoss, StructuredHinge, crf_loss, structured_hinge
+from structpose.inference import (brute_force_max_sum, brute_force_mixture_max_sum,
+                                  configuration_loss, configuration_score, mixture_score,
+                                  part_losses)
+from structpose.nn import (StructuredCRFLoss, StructuredHinge, crf_loss, mixture_hinge,
+                           structured_hinge)
 from structpose.skeleton import Skeleton
 
 SKELETON = Skeleton(["a", "b", "c", "d"], [1, -1, 1, 0])       # root b, a chain and a branch
@@ -142,6 +145,58 @@ def test_hinge_gradient_is_the_subgradient_of_the_maximiser():
     np.testing.assert_allclose(
         w.grad.numpy(), np.einsum("b,bef->ef", g, psi(pos, y_true) - psi(pos, y_hat)),
         rtol=1e-12)
+
+
+# -- mixture hinge -----------------------------------------------------------------------
+def mixture_problem(seed, T=2, n=2, B=3):
+    rng = np.random.default_rng(seed)
+    K = SKELETON.n_joints
+    return (rng.normal(size=(B, K, T, n)) * 2, rng.normal(size=(B, K, n, 3)),
+            rng.normal(size=(K - 1, T, 6)) * 0.3, rng.normal(size=(K - 1, T, T)),
+            rng.normal(size=(K - 1, T, 3)), rng.integers(0, T * n, size=(B, K)))
+
+
+@pytest.mark.parametrize("loss", ["hamming", "distance"])
+def test_mixture_hinge_value_and_gradient_match_enumeration(loss):
+    unary, pos, W, co, off, y_true = mixture_problem(3)
+    B, K, T, n = unary.shape
+    reference = np.random.default_rng(4).integers(0, n, size=(B, K))
+    u = torch.tensor(unary, requires_grad=True)
+    hinge = mixture_hinge(u, pos, W, co, SKELETON, y_true, offsets=off, loss=loss,
+                          reference=reference, scale=1.5)
+    augmented = unary + part_losses(pos, reference, loss, scale=1.5)[:, :, None]
+    y_hat, best, _ = brute_force_mixture_max_sum(augmented, pos, W, co, SKELETON, offsets=off)
+    expected = best - mixture_score(unary, pos, W, co, SKELETON, y_true, offsets=off)
+    np.testing.assert_allclose(hinge.detach().numpy(), expected, rtol=1e-12)
+    assert (expected >= 0).all()
+    weights = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+    (hinge * weights).sum().backward()
+    eye = np.eye(T * n)
+    direction = (eye[y_hat] - eye[y_true]).reshape(B, K, T, n)
+    np.testing.assert_array_equal(u.grad.numpy(), weights.numpy()[:, None, None, None] * direction)
+
+
+def test_mixture_hinge_with_one_type_is_the_structured_hinge():
+    unary, pos, W, y_true = problem(5)
+    u = torch.tensor(unary[:, :, None], requires_grad=True)
+    K = SKELETON.n_joints
+    hinge = mixture_hinge(u, pos, W[:, None], np.zeros((K - 1, 1, 1)), SKELETON, y_true,
+                          loss="distance")
+    reference = structured_hinge(torch.tensor(unary), pos, W, SKELETON, y_true, loss="distance")
+    np.testing.assert_allclose(hinge.detach().numpy(), reference.numpy(), rtol=1e-12)
+
+
+def test_mixture_hinge_refuses_bad_input():
+    unary, pos, W, co, off, y_true = mixture_problem(6)
+    u = torch.tensor(unary)
+    with pytest.raises(ValueError, match="decomposable"):
+        mixture_hinge(u, pos, W, co, SKELETON, y_true, loss="binarised_mse")
+    with pytest.raises(ValueError, match=r"y_true must hold indices in \[0, 4\)"):
+        mixture_hinge(u, pos, W, co, SKELETON, y_true + 4)
+    with pytest.raises(ValueError, match="requires grad"):
+        mixture_hinge(u, pos, torch.tensor(W, requires_grad=True), co, SKELETON, y_true)
+    with pytest.raises(ValueError, match=r"cooccurrence must have shape \(3, 2, 2\)"):
+        mixture_hinge(u, pos, W, co[:, :1], SKELETON, y_true)
 
 
 # -- CRF loss --------------------------------------------------------------------------

@@ -198,8 +198,9 @@ def test_float32_features_leave_predictions_unchanged(data):
     structure = model.structure_
     _, X64 = structure._inference_inputs(features.with_features(old, features.feature_names))
     w = structure.coef_
+    _, X32 = structure._inference_inputs(features)
     best = structure.model_.batch_joint_feature(X64, structure.model_.batch_inference(X64, w))
-    got = structure.model_.batch_joint_feature(X64, structure.predict_configurations(features))
+    got = structure.model_.batch_joint_feature(X64, structure.model_.batch_inference(X32, w))
     gap = (best - got) @ w
     assert gap.min() >= -1e-9 and gap.max() <= 19 * 1e-6 * np.abs(w).sum()
 

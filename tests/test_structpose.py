@@ -59,11 +59,13 @@ def test_cascade_rounds_recentre_the_windows(data):
     first = model.structures_[0].predict(
         model.appearance_.transform(model.proposer_.transform(X[:4])))
     recentred = model.proposer_.transform(X[:4], centres=first)
-    # every window is centred on the first round's estimate (up to border clipping)
-    centre = recentred.positions[:, :, recentred.n_candidates // 2, :2]
-    inside = (first[..., 0] > 20) & (first[..., 0] < X.shape[2] - 20) & \
-             (first[..., 1] > 20) & (first[..., 1] < X.shape[1] - 20)
-    np.testing.assert_array_equal(centre[inside], np.rint(first[..., :2])[inside])
+    # every part's first grid is centred on the first round's estimate, shifted inside
+    # the image where the grid would cross its border
+    centre = recentred.positions[:, :, recentred.window ** 2 // 2, :2]
+    half = recentred.window // 2 * recentred.spacing
+    limit = np.array([X.shape[2], X.shape[1]]) - 1 - 2 * half
+    expected = np.clip(np.rint(first[..., :2] - half), 0, limit) + half
+    np.testing.assert_array_equal(centre, expected)
     expected = model.structures_[1].predict(model.appearance_.transform(recentred))
     np.testing.assert_array_equal(model.predict(X[:4]), expected)
 
@@ -100,7 +102,7 @@ def test_stages_are_fitted_clones_with_the_shared_settings(fitted):
     # the structured stage learned from max_samples of the 24 images, and says which
     assert len(fitted.structure_subset_) == 16 == fitted.structure_.n_training_samples_
     assert (np.diff(fitted.structure_subset_) > 0).all()
-    assert (fitted.structure_.unary_coef_[:, 0] >= fitted.structure_.min_heat_weight).all()
+    assert (fitted.structure_.unary_coef_[..., 0] >= fitted.structure_.min_heat_weight).all()
 
 
 def test_default_learner_certifies_every_cccp_round(fitted):
@@ -255,6 +257,20 @@ def test_joint_training_lowers_its_structured_loss_and_persists(data, tmp_path):
     path = tmp_path / "joint.joblib"
     joblib.dump(model, path)
     np.testing.assert_array_equal(joblib.load(path).predict(X[:2]), model.predict(X[:2]))
+
+
+def test_joint_training_with_mixture_types_lowers_its_structured_loss(data):
+    X, y = data
+    model = tiny_model(joint_rounds=1, joint_weight=20.0)
+    model.set_params(structure__n_types=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model.fit(X, y)
+    assert model.structure_.model_.n_types == 2
+    cascade, joint = model.history_
+    before, after = joint["networks_hinge"]
+    assert before == pytest.approx(cascade["hinge"]) and after < before
+    assert model.predict(X[:2]).shape == (2,) + y.shape[1:]
 
 
 def test_joint_training_needs_a_single_cascade_round(data):

@@ -6,8 +6,8 @@ import numpy as np
 
 from ..skeleton import Skeleton
 
-__all__ = ["check_skeleton", "check_tree_inputs", "check_configs", "check_scale",
-           "check_temperature"]
+__all__ = ["check_skeleton", "check_tree_inputs", "check_mixture_inputs", "check_configs",
+           "check_scale", "check_temperature"]
 
 
 def check_skeleton(skeleton):
@@ -125,6 +125,68 @@ def _score_bound(unary, finite, positions, deformation):
         # np.max propagates NaN (Python's max would not, depending on order).
         bound = np.max([K * top + cost, np.max(W, initial=0.0), 4 * M.max() ** 2])
     return float(np.inf if np.isnan(bound) else bound)
+
+
+def check_mixture_inputs(unary, positions, deformation, cooccurrence, offsets, skeleton):
+    """Validate the inputs of a mixture tree (see :mod:`structpose.inference.mixture`).
+
+    Returns
+    -------
+    unary : ndarray of shape (B, K, T, n), float64
+    positions : ndarray of shape (B, K, n, 3), float64
+    deformation : ndarray of shape (K - 1, T, 6), float64
+    cooccurrence : ndarray of shape (K - 1, T, T), float64
+    offsets : ndarray of shape (K - 1, T, 3), float64 (zeros when None)
+    skeleton : Skeleton
+    """
+    skeleton = check_skeleton(skeleton)
+    K = skeleton.n_joints
+    unary = _as_real(unary, "unary").astype(np.float64, copy=False)
+    positions = _as_real(positions, "positions").astype(np.float64, copy=False)
+    if unary.ndim != 4 or unary.shape[1] != K or 0 in unary.shape:
+        raise ValueError(
+            f"unary must have shape (n_images, {K}, n_types, n_candidates) with every size "
+            f">= 1 (K={K} parts of the skeleton), got {unary.shape}")
+    B, _, T, n = unary.shape
+    if positions.shape != (B, K, n, 3):
+        raise ValueError(
+            f"positions must have shape ({B}, {K}, {n}, 3) to match unary "
+            f"(n_images, n_parts, n_candidates, (u, v, z)), got {positions.shape}")
+    shapes = {"deformation": (K - 1, T, 6), "cooccurrence": (K - 1, T, T),
+              "offsets": (K - 1, T, 3)}
+    arrays = {}
+    for name, value in (("deformation", deformation), ("cooccurrence", cooccurrence),
+                        ("offsets", offsets)):
+        if value is None and name == "offsets":
+            value = np.zeros(shapes[name])
+        value = _as_real(value, name).astype(np.float64, copy=False)
+        if value.shape != shapes[name]:
+            raise ValueError(f"{name} must have shape {shapes[name]} (per skeleton edge, in "
+                             f"skeleton.edges order, and per type), got {value.shape}")
+        if not np.isfinite(value).all():
+            raise ValueError(f"{name} contains NaN or infinite values")
+        arrays[name] = value
+    if np.isnan(unary).any() or (unary == np.inf).any():
+        raise ValueError("unary contains NaN or +inf; use -inf to mark unavailable states")
+    if not np.isfinite(positions).all():
+        raise ValueError("positions contains NaN or infinite coordinates")
+    finite = np.isfinite(unary)
+    empty = ~finite.any(axis=(2, 3))
+    if empty.any():
+        pairs = list(zip(*(a.tolist() for a in np.nonzero(empty))))[:10]
+        raise ValueError(f"unary has no finite state for (image, part) {pairs}; every part "
+                         "needs at least one")
+    # The single-type bound with the offsets folded into the coordinates' range
+    # and the co-occurrence terms added.
+    span = np.abs(positions).max() + np.abs(arrays["offsets"]).max()
+    bound = (_score_bound(unary.reshape(B, K, T * n), finite.reshape(B, K, T * n),
+                          np.full((1, 1, 1, 3), span), arrays["deformation"].reshape(-1, 6))
+             + K * np.abs(arrays["cooccurrence"]).max())
+    if not bound <= _SAFE_MAX[np.float64]:
+        raise ValueError(f"the scores reach about {bound:.3g} and would overflow float64; "
+                         "rescale the inputs")
+    return (unary, positions, arrays["deformation"], arrays["cooccurrence"], arrays["offsets"],
+            skeleton)
 
 
 def check_deformation(deformation, n_joints, dtype=np.float64):

@@ -5,12 +5,25 @@ import itertools
 import numpy as np
 from scipy.special import logsumexp
 
-from ._validation import check_temperature, check_tree_inputs
+from . import mixture
+from ._validation import check_mixture_inputs, check_temperature, check_tree_inputs
 from .tree import _score
 
-__all__ = ["brute_force_max_sum", "brute_force_log_partition"]
+__all__ = ["brute_force_max_sum", "brute_force_log_partition", "brute_force_mixture_max_sum"]
 
 _MAX_CONFIGS = 2 ** 20
+
+
+def _lexicographic(n_states, skeleton):
+    """Every configuration of ``n_states`` per part, lexicographic in ``skeleton.order``."""
+    K = skeleton.n_joints
+    if n_states ** K > _MAX_CONFIGS:
+        raise ValueError(f"brute force enumerates n**K = {n_states}**{K} configurations; "
+                         f"keep it under {_MAX_CONFIGS}")
+    lex = np.array(list(itertools.product(range(n_states), repeat=K)), np.intp)
+    configs = np.empty_like(lex)
+    configs[:, skeleton.order] = lex
+    return configs
 
 
 def _enumerate(unary, positions, deformation, skeleton):
@@ -25,12 +38,7 @@ def _enumerate(unary, positions, deformation, skeleton):
     """
     unary, positions, W, skeleton = check_tree_inputs(unary, positions, deformation, skeleton)
     B, K, n = unary.shape
-    if n ** K > _MAX_CONFIGS:
-        raise ValueError(f"brute force enumerates n**K = {n}**{K} configurations; "
-                         f"keep it under {_MAX_CONFIGS}")
-    lex = np.array(list(itertools.product(range(n), repeat=K)), np.intp)
-    configs = np.empty_like(lex)
-    configs[:, skeleton.order] = lex
+    configs = _lexicographic(n, skeleton)
     scores = _score(unary, positions, W, skeleton, np.broadcast_to(configs, (B,) + configs.shape))
     return configs, scores
 
@@ -104,3 +112,32 @@ def brute_force_log_partition(unary, positions, deformation, skeleton, *, temper
         for i in range(n):
             marginals[:, k, i] = prob[:, configs[:, k] == i].sum(axis=1)
     return T * log_z, marginals
+
+
+def brute_force_mixture_max_sum(unary, positions, deformation, cooccurrence, skeleton, *,
+                                offsets=None):
+    """Best states and every state's max-marginal by enumerating all ``(T n) ** K`` configurations.
+
+    Parameters
+    ----------
+    unary, positions, deformation, cooccurrence, skeleton, offsets
+        As in :func:`~structpose.inference.mixture.mixture_max_sum`.
+
+    Returns
+    -------
+    states : ndarray of shape (B, K), intp
+        Ties go to the lexicographically smallest states in ``skeleton.order``.
+    scores : ndarray of shape (B,)
+    max_marginals : ndarray of shape (B, K, T, n)
+    """
+    args = check_mixture_inputs(unary, positions, deformation, cooccurrence, offsets, skeleton)
+    B, K, T, n = args[0].shape
+    configs = _lexicographic(T * n, args[-1])
+    scores = mixture._score(*args, np.broadcast_to(configs, (B,) + configs.shape))
+    best = np.argmax(scores, axis=1)
+    max_marginals = np.full((B, K, T * n), -np.inf)
+    for k in range(K):
+        for s in range(T * n):
+            chosen = configs[:, k] == s
+            max_marginals[:, k, s] = scores[:, chosen].max(axis=1)
+    return configs[best], scores[np.arange(B), best], max_marginals.reshape(B, K, T, n)

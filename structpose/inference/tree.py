@@ -108,6 +108,24 @@ def _score(unary, positions, W, skeleton, configs):
     return total.reshape((B,) + extra)
 
 
+def tree_levels(skeleton):
+    """Edge indices grouped by the depth of their child, deepest first.
+
+    Edges whose children are equally deep are independent, so a pass sends
+    each group's messages in one batched call.
+
+    Returns
+    -------
+    levels : list of ndarray of int
+    """
+    K = skeleton.n_joints
+    depth = np.zeros(K, np.intp)
+    for k in skeleton.order[1:]:
+        depth[k] = depth[skeleton.parents[k]] + 1
+    child_depth = depth[skeleton.edges[:, 0]]
+    return [np.flatnonzero(child_depth == d) for d in range(depth.max(), 0, -1)]
+
+
 def matrix_message(values, positions, src, dst, w, sign, log_sum=False):
     """Max-sum (or log-semiring) messages between candidate sets by the quadratic expansion.
 
@@ -171,11 +189,7 @@ class TreeProblem:
         self.unary, self.positions, self.W, self.skeleton = unary, positions, W, skeleton
         self.method, self.grid, self.semiring = method, grid, semiring
         B, K, n = unary.shape
-        depth = np.zeros(K, np.intp)
-        for k in skeleton.order[1:]:
-            depth[k] = depth[skeleton.parents[k]] + 1
-        child_depth = depth[skeleton.edges[:, 0]]
-        self.levels = [np.flatnonzero(child_depth == d) for d in range(depth.max(), 0, -1)]
+        self.levels = tree_levels(skeleton)
         if chunk_size is None:
             # Per image and level: the gathered values, positions and messages
             # of each edge, about a dozen length-n arrays.

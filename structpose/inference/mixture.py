@@ -1,0 +1,244 @@
+"""Exact max-sum on a tree of parts with mixture types (Yang & Ramanan's flexible mixtures).
+
+Every part takes a *state* ``s = t * n + i``: candidate ``i`` (of ``n``) in
+type ``t`` (of ``T``). For image ``b`` and states ``s`` the score is::
+
+    score(s) = sum_k unary[b, k, t_k, i_k]
+               - sum_e deformation[e, t_c] . psi(pos[b, c, i_c] - pos[b, p, i_p] - offsets[e, t_c])
+               + sum_e cooccurrence[e, t_p, t_c]
+
+with ``(c, p) = skeleton.edges[e]`` and ``psi`` as in
+:mod:`structpose.inference.tree`. The child's type picks its edge's
+deformation weights and the rest offset they are measured from (e.g. an
+elbow above or below its shoulder); the co-occurrence table couples the types
+of both ends of an edge (its entries are also the type biases). With one type
+and zero offsets the model is :func:`~structpose.inference.tree_max_sum`'s
+plus one constant per edge.
+
+Tie rule: as in :mod:`structpose.inference.tree`, on states: among optimal
+configurations the one whose states are lexicographically smallest in
+``skeleton.order``.
+
+Messages reuse the candidate-set kernel of the single-type model, once per
+child type: ``M_t(j) = max_i belief[c, t, i] - cost_t(i, j)``, then
+``max_t M_t(j) + cooccurrence[e, t_p, t]`` for every parent type, which costs
+``T`` single-type messages and ``T^2 n`` additions per edge.
+"""
+
+import numpy as np
+
+from ._kernels import part_table
+from ._validation import check_configs, check_mixture_inputs
+from .tree import matrix_message, tree_levels
+
+__all__ = ["mixture_max_sum", "mixture_score"]
+
+# Work buffers of one chunk of images stay near this size (as in tree.py).
+_CHUNK_BYTES = 4 * 2 ** 20
+
+
+def _expanded_weights(W, offsets):
+    """Weights and constants of ``w . psi(d - mu)`` written as ``w' . psi(d) + c``.
+
+    ``w_l (d - mu) + w_q (d - mu)^2 = (w_l - 2 w_q mu) d + w_q d^2 + (w_q mu^2 - w_l mu)``
+    per axis, so the offset costs nothing in the message kernel.
+    """
+    linear, quadratic = W[..., 0::2], W[..., 1::2]
+    expanded = W.copy()
+    expanded[..., 0::2] = linear - 2 * quadratic * offsets
+    constant = (quadratic * offsets * offsets - linear * offsets).sum(axis=-1)
+    return expanded, constant
+
+
+class MixtureProblem:
+    """Validated inputs of a mixture tree and its upward, downward and back-tracking passes."""
+
+    def __init__(self, unary, positions, W, cooccurrence, offsets, skeleton, chunk_size=None):
+        self.unary, self.positions, self.W = unary, positions, W
+        self.cooccurrence, self.offsets, self.skeleton = cooccurrence, offsets, skeleton
+        self.levels = tree_levels(skeleton)
+        B, K, T, n = unary.shape
+        if chunk_size is None:
+            # Per image and level: each edge's T x T x n type table dominates.
+            widest = max((len(e) for e in self.levels), default=1)
+            chunk_size = max(1, _CHUNK_BYTES // (8 * widest * (T * T + 4 * T) * n))
+        self.chunk_size = int(chunk_size)
+        self.edge_of = np.full(K, -1, np.intp)
+        self.edge_of[skeleton.edges[:, 0]] = np.arange(K - 1)
+        self._table = np.ascontiguousarray(part_table(positions)).reshape(-1, n, 3)
+        self._width = self._table.shape[0] // B
+        self._expanded, self._constant = _expanded_weights(W, offsets)
+
+    def _chunks(self):
+        B = self.unary.shape[0]
+        return [slice(s, s + self.chunk_size) for s in range(0, B, self.chunk_size)]
+
+    def _rows(self, sl, parts, T):
+        """Table rows (C * E * T,) of ``parts`` (E,) of the images sl, repeated per type."""
+        images = np.arange(self.unary.shape[0])[sl]
+        parts = parts if self._width > 1 else 0 * parts
+        rows = images[:, None] * self._width + parts
+        return np.repeat(rows.reshape(-1), T)
+
+    def _typed_message(self, values, sl, src, dst, edges, sign):
+        """Messages (C, E, T, n): per line type ``t``, ``max_i values[i] - cost_t``.
+
+        ``values`` has shape (C, E, T, n) over the source's candidates; the
+        type of every line is the child's (its edge's deformation and offset).
+        """
+        C, E, T, n = values.shape
+        w = np.broadcast_to(self._expanded[edges], (C, E, T, 6)).reshape(-1, 6)
+        out = matrix_message(np.ascontiguousarray(values.reshape(-1, n)), self._table,
+                             self._rows(sl, src, T), self._rows(sl, dst, T), w, sign)
+        return out.reshape(C, E, T, -1) - self._constant[edges][None, :, :, None]
+
+    def upward(self):
+        """Leaves-to-root pass.
+
+        Returns
+        -------
+        belief : ndarray of shape (B, K, T, n)
+            Best score of the part's subtree given its state.
+        messages : ndarray of shape (B, K - 1, T, n)
+            Edge ``e``'s message over its parent's states.
+        """
+        B, K, T, n = self.unary.shape
+        belief = self.unary.copy()
+        messages = np.empty((B, K - 1, T, n))
+        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
+        for sl in self._chunks():
+            for edges in self.levels:
+                per_type = self._typed_message(belief[sl][:, child[edges]], sl, child[edges],
+                                               parent[edges], edges, +1)
+                # (C, E, T_parent, T_child, n): the child's best type per parent state
+                m = (per_type[:, :, None] + self.cooccurrence[edges][None, :, :, :, None]).max(3)
+                messages[sl, edges] = m
+                for j, p in enumerate(parent[edges]):    # siblings share a parent
+                    belief[sl, p] += m[:, j]
+        return belief, messages
+
+    def downward(self, belief, messages):
+        """Root-to-leaves pass; returns the max-marginals of shape (B, K, T, n)."""
+        down = np.zeros_like(belief)
+        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
+        for sl in self._chunks():
+            for edges in self.levels[::-1]:
+                c, p = child[edges], parent[edges]
+                rest = belief[sl][:, p] - messages[sl][:, edges] + down[sl][:, p]
+                # (C, E, T_parent, T_child, n) maximised over the parent's type
+                typed = (rest[:, :, :, None] + self.cooccurrence[edges][None, :, :, :, None]).max(2)
+                down[sl, c] = self._typed_message(typed, sl, p, c, edges, -1)
+        return belief + down
+
+    def backtrack(self, belief):
+        """Lexicographically smallest optimal states, int array of shape (B, K)."""
+        B, K, T, n = belief.shape
+        b = np.arange(B)
+        states = np.empty((B, K), np.intp)
+        root = self.skeleton.order[0]
+        states[:, root] = np.argmax(belief[:, root].reshape(B, -1), axis=1)
+        for k in self.skeleton.order[1:]:
+            p, e = self.skeleton.parents[k], self.edge_of[k]
+            t_p, i_p = np.divmod(states[:, p], n)
+            parent_pos = self.positions[b, p, i_p]                       # (B, 3)
+            d = (self.positions[:, k, None, :, :] - parent_pos[:, None, None, :]
+                 - self.offsets[e][None, :, None, :])                   # (B, T, n, 3)
+            cost = _pair_cost_rows(d, self.W[e][None, :, None, :])
+            value = belief[:, k] - cost + self.cooccurrence[e][t_p][:, :, None]
+            states[:, k] = np.argmax(value.reshape(B, -1), axis=1)
+        return states
+
+
+def _pair_cost_rows(d, W):
+    """``W[..., :] . psi(d)`` with ``d`` (..., 3) and rows of weights W (..., 6)."""
+    return (d[..., 0] * (W[..., 0] + d[..., 0] * W[..., 1])
+            + d[..., 1] * (W[..., 2] + d[..., 1] * W[..., 3])
+            + d[..., 2] * (W[..., 4] + d[..., 2] * W[..., 5]))
+
+
+def _score(unary, positions, W, cooccurrence, offsets, skeleton, states):
+    """Exact scores of states (B, ..., K) on validated inputs."""
+    B, K, T, n = unary.shape
+    extra = states.shape[1:-1]
+    flat = states.reshape(B, -1, K)
+    t, i = np.divmod(flat, n)
+    b = np.arange(B)[:, None, None]
+    k = np.arange(K)[None, None, :]
+    total = unary[b, k, t, i].sum(axis=-1)
+    chosen = positions[b, k, i]                                    # (B, m, K, 3)
+    child, parent = skeleton.edges[:, 0], skeleton.edges[:, 1]
+    edge = np.arange(K - 1)
+    t_c, t_p = t[:, :, child], t[:, :, parent]
+    d = chosen[:, :, child] - chosen[:, :, parent] - offsets[edge, t_c]
+    total = total - _pair_cost_rows(d, W[edge, t_c]).sum(-1) + cooccurrence[edge, t_p, t_c].sum(-1)
+    return total.reshape((B,) + extra)
+
+
+def mixture_score(unary, positions, deformation, cooccurrence, skeleton, states, *,
+                  offsets=None):
+    """Score of given state configurations under the mixture model.
+
+    Parameters
+    ----------
+    unary, positions, deformation, cooccurrence, skeleton, offsets
+        As in :func:`mixture_max_sum`.
+    states : array-like of int, shape (B, K) or (B, m, K)
+        One state ``t * n + i`` per part.
+
+    Returns
+    -------
+    score : ndarray of shape (B,) or (B, m)
+    """
+    args = check_mixture_inputs(unary, positions, deformation, cooccurrence, offsets, skeleton)
+    unary = args[0]
+    B, K, T, n = unary.shape
+    states = check_configs(states, B, K, T * n, name="states")
+    return _score(*args, states)
+
+
+def mixture_max_sum(unary, positions, deformation, cooccurrence, skeleton, *, offsets=None,
+                    return_max_marginals=False, chunk_size=None):
+    """Exact MAP states of a tree of parts with mixture types.
+
+    Parameters
+    ----------
+    unary : array-like of shape (B, K, T, n)
+        Score of candidate ``i`` of part ``k`` in type ``t``; ``-inf`` marks
+        an unavailable state (every part needs one finite state).
+    positions : array-like of shape (B, K, n, 3)
+        Candidate coordinates ``(u, v, z)``, shared by the types.
+    deformation : array-like of shape (K - 1, T, 6)
+        ``[du, du^2, dv, dv^2, dz, dz^2]`` weights per edge (``skeleton.edges``
+        order) and type of the edge's child. Any sign.
+    cooccurrence : array-like of shape (K - 1, T, T)
+        ``cooccurrence[e, t_parent, t_child]``, added per edge.
+    skeleton : Skeleton or parents sequence
+    offsets : array-like of shape (K - 1, T, 3), default=None
+        Rest offset of each edge's child from its parent per child type; the
+        deformation measures ``d - offsets[e, t]``. None: zeros.
+    return_max_marginals : bool, default=False
+        Also return the max-marginals of every state.
+    chunk_size : int, default=None
+        Images processed together; by default work buffers stay near 4 MB.
+
+    Returns
+    -------
+    states : ndarray of shape (B, K), intp
+        Best state ``t * n + i`` of every part (ties: the module's tie rule).
+    scores : ndarray of shape (B,)
+        Its score, recomputed exactly.
+    max_marginals : ndarray of shape (B, K, T, n)
+        Only when ``return_max_marginals``: the best score of a configuration
+        with part ``k`` in type ``t`` on candidate ``i``.
+    """
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size
+                                   or chunk_size < 1):
+        raise ValueError(f"chunk_size must be a positive int or None, got {chunk_size!r}")
+    args = check_mixture_inputs(unary, positions, deformation, cooccurrence, offsets, skeleton)
+    problem = MixtureProblem(*args, chunk_size=chunk_size)
+    belief, messages = problem.upward()
+    states = problem.backtrack(belief)
+    scores = _score(*args, states)
+    if return_max_marginals:
+        return states, scores, problem.downward(belief, messages)
+    return states, scores
