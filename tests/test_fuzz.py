@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 
 from structpose import cli
 from structpose.camera import DepthCamera
-from structpose.inference import configuration_score, loss_augmented_max_sum, tree_max_sum
+from structpose.inference import (configuration_score, loss_augmented_max_sum, mixture_max_sum,
+                                  mixture_score, tree_max_sum)
 from structpose.inference.losses import configuration_loss
 from structpose.metrics import pdj_score
 from structpose.skeleton import K2HGD, Skeleton
@@ -161,6 +162,47 @@ def test_tree_inference(data):
     tol = (1e-5 if unary.dtype == positions.dtype == np.float32 else 1e-9) * magnitude(
         u64, p64, W64)
     assert (got >= gain.max(axis=1) - tol).all()
+
+
+MIXTURE_ARGS = ["unary", "positions", "deformation", "cooccurrence", "offsets", "skeleton"]
+
+
+@settings(max_examples=120, deadline=None)
+@given(data=st.data())
+def test_mixture_inference(data):
+    K = data.draw(st.integers(1, 3))
+    n = data.draw(st.integers(1, 2))
+    T = data.draw(st.integers(1, 2))
+    B = data.draw(st.integers(1, 2))
+    parents = [-1] + [data.draw(st.integers(0, k - 1)) for k in range(1, K)]
+    skeleton = Skeleton([f"j{k}" for k in range(K)], parents)
+    E = K - 1
+
+    def shape(*good):
+        # mostly right, sometimes a dimension short or one too many
+        return data.draw(st.sampled_from([good] * 4 + [good[1:], good + (1,)]))
+
+    unary = data.draw(arrays(shape(B, K, T, n), ("wide", "metres")))
+    if unary.dtype.kind == "f" and unary.size and data.draw(st.booleans()):
+        unary.flat[0] = -np.inf                      # an unavailable state
+    positions = data.draw(arrays(shape(B, K, n, 3), ("wide", "metres")))
+    W = data.draw(arrays(shape(E, T, 6), ("wide", "tiny")))
+    co = data.draw(arrays(shape(E, T, T), ("wide",)))
+    offsets = data.draw(st.one_of(st.none(), arrays(shape(E, T, 3), ("wide",))))
+    try:
+        with np.errstate(over="raise", invalid="raise"):
+            states, scores = mixture_max_sum(unary, positions, W, co, skeleton, offsets=offsets)
+    except Exception as exc:
+        if isinstance(exc, FloatingPointError):
+            raise AssertionError(f"overflow or invalid operation inside inference: {exc}")
+        named_error(exc, MIXTURE_ARGS)
+        return
+    # Correct: no state configuration scores better (float64 enumeration).
+    every = np.array(list(itertools.product(range(T * n), repeat=K)))
+    gain = mixture_score(unary, positions, W, co, skeleton,
+                         np.broadcast_to(every, (B,) + every.shape), offsets=offsets)
+    assert states.shape == (B, K) and np.isfinite(scores).all()
+    assert (scores >= gain.max(axis=1) - 1e-9 * (1 + np.abs(gain[np.isfinite(gain)]).max())).all()
 
 
 @settings(max_examples=40, deadline=None)

@@ -1,4 +1,4 @@
-"""Mixture types: exact DP over (candidate, type) states against enumeration, the model, the estimator."""
+"""Mixture types: exact DP over (candidate, type) states against enumeration; model; estimator."""
 
 import itertools
 
@@ -21,7 +21,10 @@ TINY = Skeleton(["a", "b", "c", "d"], [-1, 0, 0, 1], name="tiny")
 
 def _problem(rng, skeleton, B, T, n, integer=False):
     K = skeleton.n_joints
-    draw = (lambda *s: rng.integers(-3, 4, size=s).astype(float)) if integer else (lambda *s: rng.normal(size=s))
+
+    def draw(*shape):
+        return rng.integers(-3, 4, size=shape).astype(float) if integer else rng.normal(size=shape)
+
     return (draw(B, K, T, n), draw(B, K, n, 3), draw(K - 1, T, 6), draw(K - 1, T, T),
             draw(K - 1, T, 3))
 

@@ -178,10 +178,10 @@ def check_mixture_inputs(unary, positions, deformation, cooccurrence, offsets, s
                          "needs at least one")
     # The single-type bound with the offsets folded into the coordinates' range
     # and the co-occurrence terms added.
-    span = np.abs(positions).max() + np.abs(arrays["offsets"]).max()
+    span = np.abs(positions).max() + np.abs(arrays["offsets"]).max(initial=0.0)
     bound = (_score_bound(unary.reshape(B, K, T * n), finite.reshape(B, K, T * n),
                           np.full((1, 1, 1, 3), span), arrays["deformation"].reshape(-1, 6))
-             + K * np.abs(arrays["cooccurrence"]).max())
+             + K * np.abs(arrays["cooccurrence"]).max(initial=0.0))
     if not bound <= _SAFE_MAX[np.float64]:
         raise ValueError(f"the scores reach about {bound:.3g} and would overflow float64; "
                          "rescale the inputs")
