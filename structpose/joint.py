@@ -275,11 +275,10 @@ def joint_round(proposer, appearance, structure, X, y, labels, *, features=None,
         appearance, (ce, app_hinge) = _appearance_step(
             appearance, features, y, labels, structure, model_X, Y, weight=weight,
             lr=appearance_lr, batch_size=batch_size, generator=generator, device=device)
-    # the steps' effect alone: the tuned networks' features of the same candidates (same
-    # windows, and the same peaks, which set the person's depth and so the model frame)
-    centres = original.positions[:, :, original.n_candidates // 2, :2]
+    # the steps' effect alone: the tuned networks' features of the same candidates (every
+    # grid, and the same peaks, which set the person's depth and so the model frame)
     same = original[:]
-    same.heat = proposer.transform(X, centres=centres).heat
+    same.heat = proposer._sample_heat(proposer.predict_heatmaps(X), original.positions[..., :2])
     _, after = structured_objective(structure, appearance.transform(same), y)
     features = appearance.transform(proposer.transform(X))
     # a shallow copy keeps the fitted weights for the warm start; fit replaces them
