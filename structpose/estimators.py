@@ -60,6 +60,9 @@ class PictorialStructureSVM(BaseEstimator):
     unary terms ``w_k . features[k, i]`` and, per skeleton edge, the 3-D
     quadratic deformation ``-w_e . [dx, dx^2, dy, dy^2, dz, dz^2]`` of the child
     relative to its parent (model frame: see :mod:`structpose.estimators`).
+    With ``n_types`` > 1 every part also takes a latent type, which selects
+    its unary weights and its edge's deformation and rest offset, plus a
+    co-occurrence term of the types of each edge's ends (see ``n_types``).
     Prediction is exact max-sum dynamic programming on the tree.
 
     Training is latent: the configuration standing for the ground truth is
@@ -591,11 +594,12 @@ class StructPose(BaseEstimator):
         ``lambda`` of joint training.
     joint_tol : float, default=1e-3
     memory : str, Path, joblib.Memory or None, default=None
-        Cache of the fitted networks (as in ``sklearn.pipeline.Pipeline``):
-        a fit with the same data and the same proposer/appearance parameters
-        loads them instead of training again, e.g. after an interrupted
-        structured stage, or in a grid search over ``structure__`` parameters.
-        A path names the cache folder. None: no cache.
+        Cache of the fitted stages (as in ``sklearn.pipeline.Pipeline``): a
+        fit with the same data and the same stage parameters loads them
+        instead of training again, e.g. the networks after an interrupted
+        structured stage, or in a grid search over ``structure__``
+        parameters; the cascade's structured stage too, e.g. when only
+        ``joint_rounds`` changed. A path names the cache folder. None: no cache.
     n_jobs : int, default=None
         Given to stages whose ``n_jobs`` is None.
     random_state : int, RandomState instance or None, default=None
@@ -775,7 +779,7 @@ class StructPose(BaseEstimator):
             if structures:
                 proposals = proposer.transform(X_s, centres=structures[-1].predict(features))
             features = appearance.transform(proposals)
-            structures.append(clone(structure).fit(features, y_s))
+            structures.append(fit_stage(clone(structure), features, y_s))
         history = []
         if self.joint_rounds:
             proposer, appearance, structures, history = self._joint_training(

@@ -148,6 +148,27 @@ def test_memory_caches_the_networks_for_a_refit(data, fitted, tmp_path):
         tiny_model(memory=3).fit(X, y)
 
 
+def test_memory_caches_the_cascades_structured_stage(data, tmp_path, monkeypatch):
+    X, y = data
+    fits = []
+    original = PictorialStructureSVM.fit
+
+    def counted(self, *args, **kwargs):
+        fits.append(self.C)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(PictorialStructureSVM, "fit", counted)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        first = tiny_model(memory=tmp_path).fit(X, y)
+        again = clone(first).fit(X, y)
+        other = clone(first).set_params(structure__C=0.1).fit(X, y)
+    # the refit with equal parameters loads the structured stage; another C fits it
+    assert fits == [0.01, 0.1]
+    np.testing.assert_array_equal(again.structure_.coef_, first.structure_.coef_)
+    assert other.structure_.C == 0.1
+
+
 def test_saved_model_predicts_identically_in_another_process(data, fitted, tmp_path):
     X, _ = data
     path = tmp_path / "model.joblib"
