@@ -10,13 +10,15 @@ set), all measured in the same run.
 
     python benchmarks/bench_pose_learners.py                       # learners at the default C
     python benchmarks/bench_pose_learners.py --sweep "C=0.003" "C=0.03" "max_cccp_iter=2"
+    python benchmarks/bench_pose_learners.py --sweep "n_types=1" "n_types=4"   # mixture types
     python benchmarks/bench_pose_learners.py --windows 17 23 29            # proposal window sizes
     python benchmarks/bench_pose_learners.py --peaks 1 2 3 2:13            # grids per part[:window]
     python benchmarks/bench_pose_learners.py --joint 3.0 2                 # joint training rounds
     python benchmarks/bench_pose_learners.py --subsets 100 300 1000        # structure__max_samples
     python benchmarks/bench_pose_learners.py --appearance-subsets 300 1000 # appearance__max_samples
 
-``--memory DIR`` caches the trained networks between runs (``StructPose(memory=)``);
+``--validation-seed`` draws a second validation set (``--validation-seed 2027`` in
+``RESULTS.md``). ``--memory DIR`` caches the trained networks between runs (``StructPose(memory=)``);
 ``--model`` takes a fitted one instead, e.g. the demo's::
 
     python benchmarks/bench_pose_learners.py --n-train 10000 \
@@ -135,7 +137,7 @@ def main():
     configs = (LEARNERS if args.sweep is None
                else {spec: _parse(spec) for spec in args.sweep})
     print(f"{'configuration':>32}  {'fit s':>6}  {'gap % per CCCP round (passes)':<40}"
-          f"  validation PDJ@.05/.10/.15/.20 (average)")
+          f"  validation PDJ@.05/.10/.15/.20 (average), gross errors")
     for name, params in configs.items():
         structure = clone(model.structure_).set_params(**params)
         start = time.perf_counter()
@@ -145,9 +147,12 @@ def main():
         seconds = time.perf_counter() - start
         rounds = "  ".join(f"{100 * r['relative_gap']:.2f} ({r['n_iter']})"
                            for r in structure.learner_.rounds_)
-        _, pdj = pdj_curve(y_val, structure.predict(val_features), PAPER_THRESHOLDS)
+        pred = structure.predict(val_features)
+        _, pdj = pdj_curve(y_val, pred, PAPER_THRESHOLDS)
+        gross = np.mean(normalised_errors(y_val, pred) > 0.2)
         print(f"{name:>32}  {seconds:6.1f}  {rounds:<40}  "
-              f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f})", flush=True)
+              f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f}), "
+              f"gross {100 * gross:.1f} %", flush=True)
 
 
 def _validation(proposer, appearance, structure, X_val, y_val, proposals=None):

@@ -126,7 +126,8 @@ class MixtureProblem:
                 c, p = child[edges], parent[edges]
                 rest = belief[sl][:, p] - messages[sl][:, edges] + down[sl][:, p]
                 # (C, E, T_parent, T_child, n) maximised over the parent's type
-                typed = (rest[:, :, :, None] + self.cooccurrence[edges][None, :, :, :, None]).max(2)
+                table = self.cooccurrence[edges][None, :, :, :, None]
+                typed = (rest[:, :, :, None] + table).max(2)
                 down[sl, c] = self._typed_message(typed, sl, p, c, edges, -1)
         return belief + down
 
