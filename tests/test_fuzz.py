@@ -98,6 +98,13 @@ TREE_ARGS = ["unary", "positions", "deformation", "skeleton", "method", "y_true"
              "tau", "loss"]
 
 
+def random_tree(data, max_parts):
+    """A skeleton of 1 to ``max_parts`` joints with random parents."""
+    K = data.draw(st.integers(1, max_parts))
+    parents = [-1] + [data.draw(st.integers(0, k - 1)) for k in range(1, K)]
+    return Skeleton([f"j{k}" for k in range(K)], parents)
+
+
 def magnitude(unary, positions, W):
     finite = unary[np.isfinite(unary)]
     M = np.abs(positions).max(axis=(0, 1, 2))
@@ -108,11 +115,10 @@ def magnitude(unary, positions, W):
 @settings(max_examples=120, deadline=None)
 @given(data=st.data())
 def test_tree_inference(data):
-    K = data.draw(st.integers(1, 4))
+    skeleton = random_tree(data, 4)
+    K = skeleton.n_joints
     n = data.draw(st.integers(1, 3))
     B = data.draw(st.integers(1, 2))
-    parents = [-1] + [data.draw(st.integers(0, k - 1)) for k in range(1, K)]
-    skeleton = Skeleton([f"j{k}" for k in range(K)], parents)
     unary_shape = data.draw(st.sampled_from([(B, K, n), (B, K, n), (B, K, n), (B, K + 1, n),
                                              (K, n), (B, K, 0)]))
     unary = data.draw(arrays(unary_shape, ("wide", "metres", "millimetres")))
@@ -170,12 +176,11 @@ MIXTURE_ARGS = ["unary", "positions", "deformation", "cooccurrence", "offsets", 
 @settings(max_examples=120, deadline=None)
 @given(data=st.data())
 def test_mixture_inference(data):
-    K = data.draw(st.integers(1, 3))
+    skeleton = random_tree(data, 3)
+    K = skeleton.n_joints
     n = data.draw(st.integers(1, 2))
     T = data.draw(st.integers(1, 2))
     B = data.draw(st.integers(1, 2))
-    parents = [-1] + [data.draw(st.integers(0, k - 1)) for k in range(1, K)]
-    skeleton = Skeleton([f"j{k}" for k in range(K)], parents)
     E = K - 1
 
     def shape(*good):

@@ -29,13 +29,9 @@ import numpy as np
 
 from ._kernels import part_table
 from ._validation import check_configs, check_mixture_inputs
-from .tree import matrix_message, tree_levels
+from .tree import TreePasses, matrix_message
 
 __all__ = ["mixture_max_sum", "mixture_score"]
-
-# Work buffers of one chunk of images stay near this size (as in tree.py).
-_CHUNK_BYTES = 4 * 2 ** 20
-
 
 def _expanded_weights(W, offsets):
     """Weights and constants of ``w . psi(d - mu)`` written as ``w' . psi(d) + c``.
@@ -50,30 +46,25 @@ def _expanded_weights(W, offsets):
     return expanded, constant
 
 
-class MixtureProblem:
-    """Validated inputs of a mixture tree and its upward, downward and back-tracking passes."""
+class MixtureProblem(TreePasses):
+    """Validated inputs of a mixture tree and its typed messages.
+
+    Beliefs and messages carry a type axis, ``(B, K, T, n)`` and
+    ``(B, K - 1, T, n)``; the passes are the single-type model's
+    (:class:`~structpose.inference.tree.TreePasses`).
+    """
 
     def __init__(self, unary, positions, W, cooccurrence, offsets, skeleton, chunk_size=None):
-        self.unary, self.positions, self.W = unary, positions, W
-        self.cooccurrence, self.offsets, self.skeleton = cooccurrence, offsets, skeleton
-        self.levels = tree_levels(skeleton)
         B, K, T, n = unary.shape
-        if chunk_size is None:
-            # Per image and level: each edge's T x T x n type table dominates.
-            widest = max((len(e) for e in self.levels), default=1)
-            chunk_size = max(1, _CHUNK_BYTES // (8 * widest * (T * T + 4 * T) * n))
-        self.chunk_size = int(chunk_size)
-        self.edge_of = np.full(K, -1, np.intp)
-        self.edge_of[skeleton.edges[:, 0]] = np.arange(K - 1)
+        # Per image and edge: the T x T x n type table and a few T x n arrays (float64).
+        super().__init__(unary, skeleton, chunk_size, 8 * (T * T + 4 * T) * n)
+        self.positions, self.W = positions, W
+        self.cooccurrence, self.offsets = cooccurrence, offsets
         self._table = np.ascontiguousarray(part_table(positions)).reshape(-1, n, 3)
         self._width = self._table.shape[0] // B
         self._expanded, self._constant = _expanded_weights(W, offsets)
 
-    def _chunks(self):
-        B = self.unary.shape[0]
-        return [slice(s, s + self.chunk_size) for s in range(0, B, self.chunk_size)]
-
-    def _rows(self, sl, parts, T):
+    def _type_rows(self, sl, parts, T):
         """Table rows (C * E * T,) of ``parts`` (E,) of the images sl, repeated per type."""
         images = np.arange(self.unary.shape[0])[sl]
         parts = parts if self._width > 1 else 0 * parts
@@ -89,47 +80,20 @@ class MixtureProblem:
         C, E, T, n = values.shape
         w = np.broadcast_to(self._expanded[edges], (C, E, T, 6)).reshape(-1, 6)
         out = matrix_message(np.ascontiguousarray(values.reshape(-1, n)), self._table,
-                             self._rows(sl, src, T), self._rows(sl, dst, T), w, sign)
+                             self._type_rows(sl, src, T), self._type_rows(sl, dst, T), w, sign)
         return out.reshape(C, E, T, -1) - self._constant[edges][None, :, :, None]
 
-    def upward(self):
-        """Leaves-to-root pass.
+    def _upward_message(self, values, sl, child, parent, edges):
+        """(C, E, T_parent, n): the child's best type and candidate per parent state."""
+        per_type = self._typed_message(values, sl, child, parent, edges, +1)
+        table = self.cooccurrence[edges][None, :, :, :, None]           # (1, E, Tp, Tc, 1)
+        return (per_type[:, :, None] + table).max(3)
 
-        Returns
-        -------
-        belief : ndarray of shape (B, K, T, n)
-            Best score of the part's subtree given its state.
-        messages : ndarray of shape (B, K - 1, T, n)
-            Edge ``e``'s message over its parent's states.
-        """
-        B, K, T, n = self.unary.shape
-        belief = self.unary.copy()
-        messages = np.empty((B, K - 1, T, n))
-        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
-        for sl in self._chunks():
-            for edges in self.levels:
-                per_type = self._typed_message(belief[sl][:, child[edges]], sl, child[edges],
-                                               parent[edges], edges, +1)
-                # (C, E, T_parent, T_child, n): the child's best type per parent state
-                m = (per_type[:, :, None] + self.cooccurrence[edges][None, :, :, :, None]).max(3)
-                messages[sl, edges] = m
-                for j, p in enumerate(parent[edges]):    # siblings share a parent
-                    belief[sl, p] += m[:, j]
-        return belief, messages
-
-    def downward(self, belief, messages):
-        """Root-to-leaves pass; returns the max-marginals of shape (B, K, T, n)."""
-        down = np.zeros_like(belief)
-        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
-        for sl in self._chunks():
-            for edges in self.levels[::-1]:
-                c, p = child[edges], parent[edges]
-                rest = belief[sl][:, p] - messages[sl][:, edges] + down[sl][:, p]
-                # (C, E, T_parent, T_child, n) maximised over the parent's type
-                table = self.cooccurrence[edges][None, :, :, :, None]
-                typed = (rest[:, :, :, None] + table).max(2)
-                down[sl, c] = self._typed_message(typed, sl, p, c, edges, -1)
-        return belief + down
+    def _downward_message(self, rest, sl, parent, child, edges):
+        """(C, E, T_child, n): the parent's best type and candidate per child state."""
+        table = self.cooccurrence[edges][None, :, :, :, None]
+        return self._typed_message((rest[:, :, :, None] + table).max(2), sl, parent, child,
+                                   edges, -1)
 
     def backtrack(self, belief):
         """Lexicographically smallest optimal states, int array of shape (B, K)."""

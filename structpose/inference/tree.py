@@ -162,11 +162,86 @@ def matrix_message(values, positions, src, dst, w, sign, log_sum=False):
                            log_sum)
 
 
-class TreeProblem:
-    """Validated inputs plus the message engine; shared by every DP variant.
+class TreePasses:
+    """The leaves-to-root and root-to-leaves passes, per chunk of images.
 
     Edges whose children are equally deep are independent, so each pass
-    sends all their messages in one batched call (per chunk of images).
+    sends all their messages in one batched call. A subclass holds beliefs
+    of shape ``(B, K, ...)`` (``unary``) and sends the messages
+    (``_upward_message``, ``_downward_message``).
+
+    Parameters
+    ----------
+    unary : ndarray of shape (B, K, ...)
+    skeleton : Skeleton
+    chunk_size : int or None
+        Images per chunk; None: work buffers near 4 MB.
+    edge_bytes : int
+        Work-buffer bytes per image and edge, which sets the default chunk.
+    """
+
+    def __init__(self, unary, skeleton, chunk_size, edge_bytes):
+        self.unary, self.skeleton = unary, skeleton
+        self.levels = tree_levels(skeleton)
+        if chunk_size is None:
+            widest = max((len(e) for e in self.levels), default=1)
+            chunk_size = max(1, _CHUNK_BYTES // (widest * edge_bytes))
+        self.chunk_size = int(chunk_size)
+        K = skeleton.n_joints
+        self.edge_of = np.full(K, -1, np.intp)
+        self.edge_of[skeleton.edges[:, 0]] = np.arange(K - 1)
+
+    def _chunks(self):
+        B = self.unary.shape[0]
+        return [slice(s, s + self.chunk_size) for s in range(0, B, self.chunk_size)]
+
+    def upward(self):
+        """Leaves-to-root pass.
+
+        Returns
+        -------
+        belief : ndarray of shape (B, K, n), or (B, K, T, n) with types
+            Unary plus all messages from the part's children: the best score
+            of the part's subtree given its candidate (in the log semiring,
+            the log-sum-exp of the subtree's scores).
+        messages : ndarray of shape (B, K - 1, n), or (B, K - 1, T, n)
+            ``messages[:, e]`` is edge ``e``'s message to its parent, over the
+            parent's candidates (states).
+        """
+        B, K = self.unary.shape[:2]
+        belief = self.unary.copy()
+        messages = np.empty((B, K - 1) + self.unary.shape[2:], self.unary.dtype)
+        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
+        for sl in self._chunks():
+            for edges in self.levels:
+                m = self._upward_message(belief[sl][:, child[edges]], sl, child[edges],
+                                         parent[edges], edges)
+                messages[sl, edges] = m
+                for j, p in enumerate(parent[edges]):    # siblings share a parent
+                    belief[sl, p] += m[:, j]
+        return belief, messages
+
+    def downward(self, belief, messages):
+        """Root-to-leaves pass; returns the max-marginals, shaped like ``belief``.
+
+        In the log semiring: ``log sum exp`` of the scores of the
+        configurations with ``y_k = i``, the unnormalised log-marginals.
+        Removing a child's message from its parent's belief is a subtraction
+        in both semirings (the messages are finite: every part has a finite
+        candidate).
+        """
+        down = np.zeros_like(belief)
+        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
+        for sl in self._chunks():
+            for edges in self.levels[::-1]:
+                c, p = child[edges], parent[edges]
+                rest = belief[sl][:, p] - messages[sl][:, edges] + down[sl][:, p]
+                down[sl, c] = self._downward_message(rest, sl, p, c, edges)
+        return belief + down
+
+
+class TreeProblem(TreePasses):
+    """Validated inputs plus the message engine; shared by every DP variant.
 
     Parameters
     ----------
@@ -186,18 +261,11 @@ class TreeProblem:
         if semiring not in ("max", "log") or (semiring == "log" and method != "matrix"):
             raise ValueError(f"semiring must be 'max', or 'log' with method='matrix'; got "
                              f"semiring={semiring!r} with method={method!r}")
-        self.unary, self.positions, self.W, self.skeleton = unary, positions, W, skeleton
+        # Per image and edge: the gathered values, positions and messages, about a
+        # dozen length-n arrays.
+        super().__init__(unary, skeleton, chunk_size, 12 * unary.shape[2] * unary.dtype.itemsize)
+        self.positions, self.W = positions, W
         self.method, self.grid, self.semiring = method, grid, semiring
-        B, K, n = unary.shape
-        self.levels = tree_levels(skeleton)
-        if chunk_size is None:
-            # Per image and level: the gathered values, positions and messages
-            # of each edge, about a dozen length-n arrays.
-            widest = max((len(e) for e in self.levels), default=1)
-            chunk_size = max(1, _CHUNK_BYTES // (12 * widest * n * unary.dtype.itemsize))
-        self.chunk_size = int(chunk_size)
-        self.edge_of = np.full(K, -1, np.intp)
-        self.edge_of[skeleton.edges[:, 0]] = np.arange(K - 1)
         self._positions = kernel_array(part_table(positions))
         self._order = kernel_array(skeleton.order, np.intp)
         self._parents = kernel_array(skeleton.parents, np.intp)
@@ -208,10 +276,6 @@ class TreeProblem:
         return TreeProblem(self.unary[rows] if unary is None else unary, self.positions[rows],
                            self.W, self.skeleton, method=self.method, grid=grid,
                            chunk_size=self.chunk_size, semiring=self.semiring)
-
-    def _chunks(self):
-        B = self.unary.shape[0]
-        return [slice(s, s + self.chunk_size) for s in range(0, B, self.chunk_size)]
 
     def _rows(self, sl, parts, width):
         """Rows (C * E,) of ``parts`` (E,) of the images sl in a (B * width) table, image-major.
@@ -240,51 +304,13 @@ class TreeProblem:
                                  self.semiring == "log")
         return out.reshape(C, len(edges), n)
 
-    def upward(self):
-        """Leaves-to-root pass.
+    def _upward_message(self, values, sl, child, parent, edges):
+        """Messages (C, E, n) to the parents from the children's beliefs ``values`` (C, E, n)."""
+        return self._message(values.reshape(-1, values.shape[-1]), sl, child, parent, edges, +1)
 
-        Returns
-        -------
-        belief : ndarray of shape (B, K, n)
-            Unary plus all messages from the part's children: the best score
-            of the part's subtree given its candidate (in the log semiring,
-            the log-sum-exp of the subtree's scores).
-        messages : ndarray of shape (B, K - 1, n)
-            ``messages[:, e]`` is edge ``e``'s message to its parent, over the
-            parent's candidates.
-        """
-        B, K, n = self.unary.shape
-        belief = self.unary.copy()
-        messages = np.empty((B, K - 1, n), self.unary.dtype)
-        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
-        flat = belief.reshape(B * K, n)
-        for sl in self._chunks():
-            for edges in self.levels:
-                values = flat[self._rows(sl, child[edges], K)]
-                m = self._message(values, sl, child[edges], parent[edges], edges, +1)
-                messages[sl, edges] = m
-                for j, p in enumerate(parent[edges]):    # siblings share a parent
-                    belief[sl, p] += m[:, j]
-        return belief, messages
-
-    def downward(self, belief, messages):
-        """Root-to-leaves pass; returns the max-marginals of shape (B, K, n).
-
-        In the log semiring: ``log sum exp`` of the scores of the
-        configurations with ``y_k = i``, the unnormalised log-marginals.
-        Removing a child's message from its parent's belief is a subtraction
-        in both semirings (the messages are finite: every part has a finite
-        candidate).
-        """
-        down = np.zeros_like(belief)
-        child, parent = self.skeleton.edges[:, 0], self.skeleton.edges[:, 1]
-        for sl in self._chunks():
-            for edges in self.levels[::-1]:
-                c, p = child[edges], parent[edges]
-                rest = belief[sl][:, p] - messages[sl][:, edges] + down[sl][:, p]
-                down[sl, c] = self._message(rest.reshape(-1, rest.shape[-1]), sl, p, c, edges,
-                                            -1)
-        return belief + down
+    def _downward_message(self, rest, sl, parent, child, edges):
+        """Messages (C, E, n) to the children from the parents' beliefs without them (C, E, n)."""
+        return self._message(rest.reshape(-1, rest.shape[-1]), sl, parent, child, edges, -1)
 
     def conditional(self, belief, part, parent_choice, rows=slice(None)):
         """Best subtree score of ``part`` given its parent's chosen candidate.
