@@ -134,8 +134,10 @@ class PictorialStructureSVM(BaseEstimator):
         unary weights.
     max_cccp_iter : int, default=5
         Maximum CCCP rounds (imputation, then a convex solve); CCCP stops
-        earlier when the objective decreases by less than 0.1 % (on the pose
-        problem after 4 rounds).
+        earlier when the objective decreases by less than 0.1 %. With four
+        types its objective still falls slowly at round 5 (a
+        ``ConvergenceWarning``), but more rounds did not help on validation
+        (``benchmarks/RESULTS.md``).
     max_iter : int, default=None
         Iteration limit of the inner learner per CCCP round; None keeps the
         learner's own (for a name: the learner class's default).
