@@ -558,48 +558,61 @@ def pair_expectations(values, column, positions, src, dst, coef):
 
 
 @_jit
-def backtrack(belief, positions, W, order, parents, edge_of):
-    """Lexicographically smallest optimal configuration (the tie rule of tree.py).
+def backtrack(belief, positions, W, offsets, cooccurrence, order, parents, edge_of):
+    """Lexicographically smallest optimal states (the tie rule of tree.py and mixture.py).
 
-    The root takes its first best candidate, then each part (in ``order``)
-    its first best ``belief - w . psi(pos - parent_pos)`` given its parent's
-    choice, the cost rounded as :func:`structpose.inference.tree.pair_cost`.
+    The root takes its first best state, then each part (in ``order``) its
+    first best ``belief - w_t . psi(pos - parent_pos - offset_t) +
+    cooccurrence[t_parent, t]`` given its parent's state, the cost rounded as
+    :func:`structpose.inference.tree.pair_cost`. States are ``t * n + i``;
+    one type (``T = 1``, zero offsets and co-occurrence) is the single-type
+    tree's candidate index.
 
     Parameters
     ----------
-    belief : ndarray of shape (B, K, n)
+    belief : ndarray of shape (B, K, T, n)
     positions : ndarray of shape (B, Kp, n, 3)
         ``Kp = 1`` when every part has the same candidates.
-    W : ndarray of shape (K - 1, 6)
+    W : ndarray of shape (K - 1, T, 6)
+    offsets : ndarray of shape (K - 1, T, 3)
+    cooccurrence : ndarray of shape (K - 1, T, T)
     order, parents, edge_of : ndarray of shape (K,), intp
         Parts root first, each part's parent and the edge it is the child of.
 
     Returns
     -------
-    configs : ndarray of shape (B, K), intp
+    states : ndarray of shape (B, K), intp
     """
-    B, K, n = belief.shape
+    B, K, T, n = belief.shape
     shared = positions.shape[1] == 1
-    configs = np.empty((B, K), np.intp)
+    states = np.empty((B, K), np.intp)
     for b in range(B):
         root = order[0]
-        best = 0
-        for i in range(1, n):
-            if belief[b, root, i] > belief[b, root, best]:
-                best = i
-        configs[b, root] = best
+        best, top = 0, -np.inf
+        for t in range(T):
+            for i in range(n):
+                if (t == 0 and i == 0) or belief[b, root, t, i] > top:
+                    best, top = t * n + i, belief[b, root, t, i]
+        states[b, root] = best
         for r in range(1, K):
             k = order[r]
             p, e = parents[k], edge_of[k]
-            pp = positions[b, 0 if shared else p, configs[b, p]]
+            t_p, i_p = states[b, p] // n, states[b, p] % n
+            pp = positions[b, 0 if shared else p, i_p]
             pk = positions[b, 0 if shared else k]
-            w0, w1, w2, w3, w4, w5 = W[e, 0], W[e, 1], W[e, 2], W[e, 3], W[e, 4], W[e, 5]
             best, top = 0, -np.inf
-            for i in range(n):
-                d0, d1, d2 = pk[i, 0] - pp[0], pk[i, 1] - pp[1], pk[i, 2] - pp[2]
-                val = belief[b, k, i] - (d0 * (w0 + d0 * w1) + d1 * (w2 + d1 * w3)
-                                         + d2 * (w4 + d2 * w5))
-                if i == 0 or val > top:
-                    best, top = i, val
-            configs[b, k] = best
-    return configs
+            for t in range(T):
+                w0, w1, w2, w3, w4, w5 = W[e, t, 0], W[e, t, 1], W[e, t, 2], W[e, t, 3], \
+                    W[e, t, 4], W[e, t, 5]
+                o0, o1, o2 = offsets[e, t, 0], offsets[e, t, 1], offsets[e, t, 2]
+                bonus = cooccurrence[e, t_p, t]
+                for i in range(n):
+                    d0 = pk[i, 0] - pp[0] - o0
+                    d1 = pk[i, 1] - pp[1] - o1
+                    d2 = pk[i, 2] - pp[2] - o2
+                    val = belief[b, k, t, i] - (d0 * (w0 + d0 * w1) + d1 * (w2 + d1 * w3)
+                                                + d2 * (w4 + d2 * w5)) + bonus
+                    if (t == 0 and i == 0) or val > top:
+                        best, top = t * n + i, val
+            states[b, k] = best
+    return states

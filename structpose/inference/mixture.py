@@ -27,7 +27,7 @@ child type: ``M_t(j) = max_i belief[c, t, i] - cost_t(i, j)``, then
 
 import numpy as np
 
-from ._kernels import part_table
+from ._kernels import backtrack, kernel_array, part_table
 from ._validation import check_configs, check_mixture_inputs
 from .tree import TreePasses, matrix_message
 
@@ -60,8 +60,9 @@ class MixtureProblem(TreePasses):
         super().__init__(unary, skeleton, chunk_size, 8 * (T * T + 4 * T) * n)
         self.positions, self.W = positions, W
         self.cooccurrence, self.offsets = cooccurrence, offsets
-        self._table = np.ascontiguousarray(part_table(positions)).reshape(-1, n, 3)
-        self._width = self._table.shape[0] // B
+        self._positions = kernel_array(part_table(positions))
+        self._table = self._positions.reshape(-1, n, 3)
+        self._width = self._positions.shape[1]
         self._expanded, self._constant = _expanded_weights(W, offsets)
 
     def _type_rows(self, sl, parts, T):
@@ -97,21 +98,10 @@ class MixtureProblem(TreePasses):
 
     def backtrack(self, belief):
         """Lexicographically smallest optimal states, int array of shape (B, K)."""
-        B, K, T, n = belief.shape
-        b = np.arange(B)
-        states = np.empty((B, K), np.intp)
-        root = self.skeleton.order[0]
-        states[:, root] = np.argmax(belief[:, root].reshape(B, -1), axis=1)
-        for k in self.skeleton.order[1:]:
-            p, e = self.skeleton.parents[k], self.edge_of[k]
-            t_p, i_p = np.divmod(states[:, p], n)
-            parent_pos = self.positions[b, p, i_p]                       # (B, 3)
-            d = (self.positions[:, k, None, :, :] - parent_pos[:, None, None, :]
-                 - self.offsets[e][None, :, None, :])                   # (B, T, n, 3)
-            cost = _pair_cost_rows(d, self.W[e][None, :, None, :])
-            value = belief[:, k] - cost + self.cooccurrence[e][t_p][:, :, None]
-            states[:, k] = np.argmax(value.reshape(B, -1), axis=1)
-        return states
+        return backtrack(kernel_array(belief), self._positions, kernel_array(self.W),
+                         kernel_array(self.offsets), kernel_array(self.cooccurrence),
+                         kernel_array(self.skeleton.order, np.intp),
+                         kernel_array(self.skeleton.parents, np.intp), self.edge_of)
 
 
 def _pair_cost_rows(d, W):

@@ -336,7 +336,10 @@ class TreeProblem(TreePasses):
     def backtrack(self, belief):
         """Lexicographically smallest optimal configuration (see the tie rule)."""
         # Compiled: the same first-argmax of conditional() per part and image.
-        return backtrack(kernel_array(belief), self._positions, kernel_array(self.W),
+        W = kernel_array(self.W[:, None])                 # one type: T = 1, no offsets
+        E = W.shape[0]
+        return backtrack(kernel_array(belief[:, :, None]), self._positions, W,
+                         np.zeros((E, 1, 3), W.dtype), np.zeros((E, 1, 1), W.dtype),
                          self._order, self._parents, self.edge_of)
 
     def score(self, configs, rows=slice(None)):
