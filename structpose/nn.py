@@ -46,8 +46,9 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-from .inference import (configuration_score, loss_augmented_max_sum, mixture_max_sum,
-                        mixture_score, part_losses, tree_marginals)
+from .inference import (configuration_score, loss_augmented_max_sum,
+                        mixture_loss_augmented_max_sum, mixture_score, part_losses,
+                        tree_marginals)
 from .inference._validation import (check_configs, check_mixture_inputs, check_skeleton,
                                     check_temperature, check_tree_inputs)
 from .inference.losses import DECOMPOSABLE_LOSSES, LOSSES
@@ -262,10 +263,9 @@ class _MixtureHinge(torch.autograd.Function):
             raise ValueError("y_true selects unavailable states (-inf unary)")
         reference = y_true % n if options["reference"] is None else check_configs(
             options["reference"], B, K, n, name="reference")
-        loss_pos = pos if options["loss_positions"] is None else options["loss_positions"]
-        losses = part_losses(loss_pos, reference, options["loss"], scale=options["scale"])
-        y_hat, augmented = mixture_max_sum(u + losses[:, :, None], pos, W, co, skeleton,
-                                           offsets=offsets)
+        y_hat, augmented = mixture_loss_augmented_max_sum(
+            u, pos, W, co, skeleton, reference, offsets=offsets, loss=options["loss"],
+            scale=options["scale"], loss_positions=options["loss_positions"])
         hinge = augmented - mixture_score(u, pos, W, co, skeleton, y_true, offsets=offsets)
         ctx.unary_meta = {"device": unary.device, "dtype": unary.dtype}
         ctx.shape = u.shape
@@ -316,9 +316,6 @@ def mixture_hinge(unary, positions, deformation, cooccurrence, skeleton, y_true,
         :mod:`structpose.inference.mixture`).
     """
     _check_unary(unary)
-    if loss not in DECOMPOSABLE_LOSSES:
-        raise ValueError(f"loss must be a decomposable loss, one of {DECOMPOSABLE_LOSSES}, for "
-                         f"mixture types, got {loss!r}")
     options = {"loss": loss, "scale": _constant(scale, "scale"),
                "loss_positions": _constant(loss_positions, "loss_positions"),
                "offsets": _constant(offsets, "offsets"),

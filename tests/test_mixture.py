@@ -7,8 +7,9 @@ import pytest
 from sklearn.base import clone
 
 from structpose.estimators import PictorialStructureSVM, StructPose
-from structpose.inference import brute_force_mixture_max_sum, tree_max_sum
-from structpose.inference.mixture import mixture_max_sum, mixture_score
+from structpose.inference import brute_force_mixture_max_sum, configuration_loss, tree_max_sum
+from structpose.inference.mixture import (mixture_loss_augmented_max_sum, mixture_max_sum,
+                                          mixture_score)
 from structpose.models import PictorialStructure
 from structpose.models.pictorial import cluster_offsets
 from structpose.skeleton import Skeleton
@@ -88,6 +89,28 @@ def test_chunks_do_not_change_the_answer():
                               return_max_marginals=True, chunk_size=2)
     for a, b in zip(full, chunked):
         np.testing.assert_allclose(a, b, rtol=1e-12)
+
+
+@pytest.mark.parametrize("loss", ["hamming", "distance"])
+def test_loss_augmented_max_sum_is_the_dp_on_loss_augmented_unaries(loss):
+    rng = np.random.default_rng(11)
+    unary, positions, W, co, offsets = _problem(rng, TINY, 4, 2, 3)
+    y_true = rng.integers(0, 3, size=(4, TINY.n_joints))
+    states, augmented = mixture_loss_augmented_max_sum(
+        unary, positions, W, co, TINY, y_true, offsets=offsets, loss=loss, scale=1.5,
+        loss_positions=positions[..., :2])
+    every = np.array(list(itertools.product(range(6), repeat=TINY.n_joints)))
+    tiled = np.broadcast_to(every, (4,) + every.shape)
+    gain = (mixture_score(unary, positions, W, co, TINY, tiled, offsets=offsets)
+            + configuration_loss(positions[..., :2], y_true, tiled % 3, loss, scale=1.5))
+    np.testing.assert_array_equal(states, every[np.argmax(gain, axis=1)])
+    np.testing.assert_allclose(augmented, gain.max(axis=1), rtol=1e-12)
+    with pytest.raises(ValueError, match="decomposable loss"):
+        mixture_loss_augmented_max_sum(unary, positions, W, co, TINY, y_true,
+                                       loss="binarised_mse")
+    with pytest.raises(ValueError, match="loss_positions must have shape"):
+        mixture_loss_augmented_max_sum(unary, positions, W, co, TINY, y_true,
+                                       loss_positions=positions[:, :, :2])
 
 
 @pytest.mark.parametrize("change, match", [

@@ -13,12 +13,13 @@ from .grid import quantise_depth
 from .kbest import kbest_tree_max_sum
 from .loss_augmented import loss_augmented_max_sum
 from .losses import configuration_loss, part_losses
-from .mixture import mixture_max_sum, mixture_score
+from .mixture import mixture_loss_augmented_max_sum, mixture_max_sum, mixture_score
 from .sum_product import tree_log_partition, tree_marginals
 from .tree import configuration_score, tree_max_sum
 
 __all__ = ["tree_max_sum", "configuration_score", "tree_log_partition", "tree_marginals",
-           "kbest_tree_max_sum", "mixture_max_sum", "mixture_score", "part_losses",
+           "kbest_tree_max_sum", "mixture_max_sum", "mixture_score",
+           "mixture_loss_augmented_max_sum", "part_losses",
            "configuration_loss", "loss_augmented_max_sum", "brute_force_max_sum",
            "brute_force_log_partition", "brute_force_mixture_max_sum", "dense_max_sum",
            "dense_candidates", "distance_transform", "quantise_depth"]

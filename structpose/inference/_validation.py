@@ -7,7 +7,7 @@ import numpy as np
 from ..skeleton import Skeleton
 
 __all__ = ["check_skeleton", "check_tree_inputs", "check_mixture_inputs", "check_configs",
-           "check_scale", "check_temperature"]
+           "check_scale", "check_temperature", "check_chunk_size"]
 
 
 def check_skeleton(skeleton):
@@ -231,6 +231,13 @@ def check_scale(scale, n_images, dtype=np.float64):
     if not (np.isfinite(scale).all() and (scale > 0).all()):
         raise ValueError("scale must be finite and > 0")
     return scale
+
+
+def check_chunk_size(chunk_size):
+    """Images per chunk of a DP pass: a positive int, or None (chosen from the sizes)."""
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size
+                                   or chunk_size < 1):
+        raise ValueError(f"chunk_size must be a positive int or None, got {chunk_size!r}")
 
 
 def check_temperature(temperature):

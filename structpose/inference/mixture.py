@@ -28,10 +28,12 @@ child type: ``M_t(j) = max_i belief[c, t, i] - cost_t(i, j)``, then
 import numpy as np
 
 from ._kernels import backtrack, kernel_array, part_table
-from ._validation import check_configs, check_mixture_inputs
-from .tree import TreePasses, matrix_message
+from ._validation import check_chunk_size, check_configs, check_mixture_inputs
+from .losses import DECOMPOSABLE_LOSSES, part_losses
+from .tree import TreePasses, matrix_message, pair_cost
 
-__all__ = ["mixture_max_sum", "mixture_score"]
+__all__ = ["mixture_max_sum", "mixture_score", "mixture_loss_augmented_max_sum"]
+
 
 def _expanded_weights(W, offsets):
     """Weights and constants of ``w . psi(d - mu)`` written as ``w' . psi(d) + c``.
@@ -65,13 +67,6 @@ class MixtureProblem(TreePasses):
         self._width = self._positions.shape[1]
         self._expanded, self._constant = _expanded_weights(W, offsets)
 
-    def _type_rows(self, sl, parts, T):
-        """Table rows (C * E * T,) of ``parts`` (E,) of the images sl, repeated per type."""
-        images = np.arange(self.unary.shape[0])[sl]
-        parts = parts if self._width > 1 else 0 * parts
-        rows = images[:, None] * self._width + parts
-        return np.repeat(rows.reshape(-1), T)
-
     def _typed_message(self, values, sl, src, dst, edges, sign):
         """Messages (C, E, T, n): per line type ``t``, ``max_i values[i] - cost_t``.
 
@@ -80,8 +75,11 @@ class MixtureProblem(TreePasses):
         """
         C, E, T, n = values.shape
         w = np.broadcast_to(self._expanded[edges], (C, E, T, 6)).reshape(-1, 6)
+        # one line per (image, edge, type): each image-major row repeated per type
+        src_rows = np.repeat(self._rows(sl, src, self._width), T)
+        dst_rows = np.repeat(self._rows(sl, dst, self._width), T)
         out = matrix_message(np.ascontiguousarray(values.reshape(-1, n)), self._table,
-                             self._type_rows(sl, src, T), self._type_rows(sl, dst, T), w, sign)
+                             src_rows, dst_rows, w, sign)
         return out.reshape(C, E, T, -1) - self._constant[edges][None, :, :, None]
 
     def _upward_message(self, values, sl, child, parent, edges):
@@ -100,15 +98,7 @@ class MixtureProblem(TreePasses):
         """Lexicographically smallest optimal states, int array of shape (B, K)."""
         return backtrack(kernel_array(belief), self._positions, kernel_array(self.W),
                          kernel_array(self.offsets), kernel_array(self.cooccurrence),
-                         kernel_array(self.skeleton.order, np.intp),
-                         kernel_array(self.skeleton.parents, np.intp), self.edge_of)
-
-
-def _pair_cost_rows(d, W):
-    """``W[..., :] . psi(d)`` with ``d`` (..., 3) and rows of weights W (..., 6)."""
-    return (d[..., 0] * (W[..., 0] + d[..., 0] * W[..., 1])
-            + d[..., 1] * (W[..., 2] + d[..., 1] * W[..., 3])
-            + d[..., 2] * (W[..., 4] + d[..., 2] * W[..., 5]))
+                         self._order, self._parents, self.edge_of)
 
 
 def _score(unary, positions, W, cooccurrence, offsets, skeleton, states):
@@ -124,8 +114,9 @@ def _score(unary, positions, W, cooccurrence, offsets, skeleton, states):
     child, parent = skeleton.edges[:, 0], skeleton.edges[:, 1]
     edge = np.arange(K - 1)
     t_c, t_p = t[:, :, child], t[:, :, parent]
-    d = chosen[:, :, child] - chosen[:, :, parent] - offsets[edge, t_c]
-    total = total - _pair_cost_rows(d, W[edge, t_c]).sum(-1) + cooccurrence[edge, t_p, t_c].sum(-1)
+    cost = pair_cost(chosen[:, :, child] - chosen[:, :, parent] - offsets[edge, t_c], 0.0,
+                     W[edge, t_c])
+    total = total - cost.sum(-1) + cooccurrence[edge, t_p, t_c].sum(-1)
     return total.reshape((B,) + extra)
 
 
@@ -186,9 +177,7 @@ def mixture_max_sum(unary, positions, deformation, cooccurrence, skeleton, *, of
         Only when ``return_max_marginals``: the best score of a configuration
         with part ``k`` in type ``t`` on candidate ``i``.
     """
-    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size
-                                   or chunk_size < 1):
-        raise ValueError(f"chunk_size must be a positive int or None, got {chunk_size!r}")
+    check_chunk_size(chunk_size)
     args = check_mixture_inputs(unary, positions, deformation, cooccurrence, offsets, skeleton)
     problem = MixtureProblem(*args, chunk_size=chunk_size)
     belief, messages = problem.upward()
@@ -197,3 +186,45 @@ def mixture_max_sum(unary, positions, deformation, cooccurrence, skeleton, *, of
     if return_max_marginals:
         return states, scores, problem.downward(belief, messages)
     return states, scores
+
+
+def mixture_loss_augmented_max_sum(unary, positions, deformation, cooccurrence, skeleton,
+                                   y_true, *, offsets=None, loss="hamming", scale=None,
+                                   loss_positions=None):
+    """Most violating states: ``argmax_s score(s) + loss(y_true, candidates of s)``, exactly.
+
+    The loss sees candidates only (another type on the same candidate costs
+    nothing), so a decomposable loss adds
+    :func:`~structpose.inference.part_losses` to every type's unaries and one
+    DP pass solves the problem.
+
+    Parameters
+    ----------
+    unary, positions, deformation, cooccurrence, skeleton, offsets
+        As in :func:`mixture_max_sum`.
+    y_true : array-like of int, shape (B, K)
+        Reference candidate index per part.
+    loss : {"hamming", "distance"}, default="hamming"
+    scale : float or array-like of shape (B,), default=None
+        Length scale of ``"distance"``.
+    loss_positions : array-like of shape (B, K, n, d), default=None
+        Coordinates the loss measures; None: ``positions``.
+
+    Returns
+    -------
+    states : ndarray of shape (B, K), intp
+    augmented_scores : ndarray of shape (B,)
+        ``score(s) + loss``, recomputed exactly.
+    """
+    if loss not in DECOMPOSABLE_LOSSES:
+        raise ValueError(f"loss must be a decomposable loss, one of {DECOMPOSABLE_LOSSES}, for "
+                         f"mixture types, got {loss!r}")
+    unary, positions, W, co, offsets, skeleton = check_mixture_inputs(
+        unary, positions, deformation, cooccurrence, offsets, skeleton)
+    if loss_positions is not None and np.shape(loss_positions)[:3] != positions.shape[:3]:
+        raise ValueError(f"loss_positions must have shape {positions.shape[:3] + ('d',)} to "
+                         f"match positions, got {np.shape(loss_positions)}")
+    losses = part_losses(positions if loss_positions is None else loss_positions, y_true, loss,
+                         scale=scale)
+    return mixture_max_sum(unary + losses[:, :, None], positions, W, co, skeleton,
+                           offsets=offsets)

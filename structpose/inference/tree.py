@@ -41,7 +41,7 @@ messages have a log-semiring form; the distance transform is max-only.
 import numpy as np
 
 from ._kernels import backtrack, kernel_array, matrix_messages, part_table
-from ._validation import check_configs, check_tree_inputs
+from ._validation import check_chunk_size, check_configs, check_tree_inputs
 
 __all__ = ["tree_max_sum", "configuration_score"]
 
@@ -57,7 +57,8 @@ def pair_cost(child_pos, parent_pos, w):
     Parameters
     ----------
     child_pos, parent_pos : ndarray of shape (..., 3), broadcastable
-    w : ndarray of shape (6,)
+    w : ndarray of shape (6,) or (..., 6)
+        One row, or rows broadcast against the positions.
 
     Returns
     -------
@@ -66,8 +67,9 @@ def pair_cost(child_pos, parent_pos, w):
     d = child_pos - parent_pos
     # Per axis rather than (..., 3) @ (3,): NumPy's stacked matmul with a
     # vector is several times slower on these shapes.
-    return (d[..., 0] * (w[0] + d[..., 0] * w[1]) + d[..., 1] * (w[2] + d[..., 1] * w[3])
-            + d[..., 2] * (w[4] + d[..., 2] * w[5]))
+    return (d[..., 0] * (w[..., 0] + d[..., 0] * w[..., 1])
+            + d[..., 1] * (w[..., 2] + d[..., 1] * w[..., 3])
+            + d[..., 2] * (w[..., 4] + d[..., 2] * w[..., 5]))
 
 
 def configuration_score(unary, positions, deformation, skeleton, configs):
@@ -190,10 +192,20 @@ class TreePasses:
         K = skeleton.n_joints
         self.edge_of = np.full(K, -1, np.intp)
         self.edge_of[skeleton.edges[:, 0]] = np.arange(K - 1)
+        self._order = kernel_array(skeleton.order, np.intp)
+        self._parents = kernel_array(skeleton.parents, np.intp)
 
     def _chunks(self):
         B = self.unary.shape[0]
         return [slice(s, s + self.chunk_size) for s in range(0, B, self.chunk_size)]
+
+    def _rows(self, sl, parts, width):
+        """Rows (C * E,) of ``parts`` (E,) of the images sl in a (B * width) table, image-major.
+
+        ``width`` is K, or 1 for a table shared by all parts.
+        """
+        images = np.arange(self.unary.shape[0])[sl]
+        return (images[:, None] * width + (parts if width > 1 else 0 * parts)).reshape(-1)
 
     def upward(self):
         """Leaves-to-root pass.
@@ -267,8 +279,6 @@ class TreeProblem(TreePasses):
         self.positions, self.W = positions, W
         self.method, self.grid, self.semiring = method, grid, semiring
         self._positions = kernel_array(part_table(positions))
-        self._order = kernel_array(skeleton.order, np.intp)
-        self._parents = kernel_array(skeleton.parents, np.intp)
 
     def subproblem(self, rows, unary=None):
         """The same model on the images ``rows`` (an index array), optionally new unaries."""
@@ -276,14 +286,6 @@ class TreeProblem(TreePasses):
         return TreeProblem(self.unary[rows] if unary is None else unary, self.positions[rows],
                            self.W, self.skeleton, method=self.method, grid=grid,
                            chunk_size=self.chunk_size, semiring=self.semiring)
-
-    def _rows(self, sl, parts, width):
-        """Rows (C * E,) of ``parts`` (E,) of the images sl in a (B * width) table, image-major.
-
-        ``width`` is K, or 1 for a table shared by all parts.
-        """
-        images = np.arange(self.unary.shape[0])[sl]
-        return (images[:, None] * width + (parts if width > 1 else 0 * parts)).reshape(-1)
 
     def _message(self, values, sl, src, dst, edges, sign):
         """Messages (C, E, n) from parts ``src`` to parts ``dst`` (both (E,)) of images sl.
@@ -355,9 +357,7 @@ def make_problem(unary, positions, deformation, skeleton, *, method="auto", chun
     unary, positions, W, skeleton = check_tree_inputs(unary, positions, deformation, skeleton)
     if method not in ("auto", "matrix", "grid"):
         raise ValueError(f"method must be 'auto', 'matrix' or 'grid', got {method!r}")
-    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size
-                                   or chunk_size < 1):
-        raise ValueError(f"chunk_size must be a positive int or None, got {chunk_size!r}")
+    check_chunk_size(chunk_size)
     grid = None
     if method == "grid":
         grid = GridLayout.from_positions(positions, grid_shape, require=True)

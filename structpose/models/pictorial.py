@@ -5,8 +5,8 @@ import numbers
 import numpy as np
 from sklearn.base import clone
 
-from ..inference import configuration_loss, loss_augmented_max_sum, part_losses, tree_max_sum
-from ..inference.mixture import mixture_max_sum
+from ..inference import configuration_loss, loss_augmented_max_sum, tree_max_sum
+from ..inference.mixture import mixture_loss_augmented_max_sum, mixture_max_sum
 from ..skeleton import K2HGD, Skeleton
 from .base import StructuredModel
 
@@ -350,11 +350,13 @@ class PictorialStructure(StructuredModel):
         """Most violating configurations, shape (N, K) (one batched DP call)."""
         positions, features = X
         if self._mixture:
-            # decomposable (checked): the loss adds to every type's unaries
-            losses = part_losses(positions[..., :self.loss_dims],
-                                 self.candidate_indices(X, self.loss_reference(Y)),
-                                 self.loss, scale=self.scale)
-            return self._max_sum(positions, features, w, extra_unary=losses)[0]
+            w_unary, deformation, cooccurrence = self.split_weights(w)
+            configs, _ = mixture_loss_augmented_max_sum(
+                self._unary(features, w_unary), positions, deformation, cooccurrence,
+                self.skeleton, self.candidate_indices(X, self.loss_reference(Y)),
+                offsets=self.type_offsets, loss=self.loss, scale=self.scale,
+                loss_positions=positions[..., :self.loss_dims])
+            return configs
         w_unary, deformation = self.split_weights(w)
         configs, _ = loss_augmented_max_sum(
             self._unary(features, w_unary), positions, deformation, self.skeleton,
@@ -457,7 +459,7 @@ def cluster_offsets(Z, skeleton, n_types, *, random_state=None):
         raise ValueError(f"cluster_offsets needs at least n_types={n_types} samples, got {len(Z)}")
     out = np.empty((len(child), n_types, 3))
     for e in range(len(child)):
-        centres = KMeans(n_types, n_init=4, random_state=random_state).fit(delta[:, e])
-        centres = centres.cluster_centers_
+        centres = KMeans(n_types, n_init=4, random_state=random_state).fit(
+            delta[:, e]).cluster_centers_
         out[e] = centres[np.argsort(centres[:, 0], kind="stable")]
     return out
