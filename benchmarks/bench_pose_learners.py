@@ -43,7 +43,8 @@ from structpose.datasets.base import training_subset
 from structpose.demo import cached_depth_poses
 from structpose.estimators import PictorialStructureSVM, StructPose
 from structpose.joint import joint_round
-from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
+from structpose.metrics import (PAPER_THRESHOLDS, left_right_swaps, normalised_errors,
+                                pdj_curve)
 from structpose.proposals import PartProposer
 from structpose.skeleton import K2HGD
 
@@ -147,21 +148,23 @@ def main():
         seconds = time.perf_counter() - start
         rounds = "  ".join(f"{100 * r['relative_gap']:.2f} ({r['n_iter']})"
                            for r in structure.learner_.rounds_)
-        pred = structure.predict(val_features)
-        _, pdj = pdj_curve(y_val, pred, PAPER_THRESHOLDS)
-        gross = np.mean(normalised_errors(y_val, pred) > 0.2)
         print(f"{name:>32}  {seconds:6.1f}  {rounds:<40}  "
-              f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f}), "
-              f"gross {100 * gross:.1f} %", flush=True)
+              f"{_scores(y_val, structure.predict(val_features))}", flush=True)
 
 
 def _validation(proposer, appearance, structure, X_val, y_val, proposals=None):
     """Validation PDJ and gross errors, as printed; ``proposals``: ``X_val``'s, if already made."""
     proposals = proposer.transform(X_val) if proposals is None else proposals
-    pred = structure.predict(appearance.transform(proposals))
+    return _scores(y_val, structure.predict(appearance.transform(proposals)))
+
+
+def _scores(y_val, pred):
+    """PDJ, its average, the gross errors and the left/right swaps among them, as printed."""
     _, pdj = pdj_curve(y_val, pred, PAPER_THRESHOLDS)
     gross = np.mean(normalised_errors(y_val, pred) > 0.2)
-    return f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f}), gross {100 * gross:.1f} %"
+    swaps = np.mean(left_right_swaps(y_val, pred))
+    return (f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f}), "
+            f"gross {100 * gross:.1f} % (left/right swaps {100 * swaps:.1f} %)")
 
 
 def proposer_settings(model, X, y, X_val, y_val, settings):

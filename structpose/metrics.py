@@ -18,11 +18,11 @@ import numpy as np
 from sklearn.metrics import make_scorer
 
 from .skeleton import K2HGD, Skeleton
-from .utils.validation import check_consistent_samples, check_joints
+from .utils.validation import check_consistent_samples, check_joints, check_positive
 
 __all__ = ["PAPER_THRESHOLDS", "pdj_score", "pdj_curve", "average_pdj_score", "normalised_errors",
            "mean_joint_error", "map_at_distance", "make_pdj_scorer", "pdj_scorer",
-           "average_pdj_scorer", "neg_mean_joint_error_scorer"]
+           "average_pdj_scorer", "neg_mean_joint_error_scorer", "left_right_swaps"]
 
 PAPER_THRESHOLDS = (0.05, 0.10, 0.15, 0.20)
 """The PDJ thresholds of the paper's Table 1."""
@@ -44,8 +44,13 @@ def _check_pair(y_true, y_pred, skeleton, n_dims=(2, 3)):
     return y_true, y_pred
 
 
-def _normalised_errors(y_true, y_pred, skeleton, torso):
-    """Pixel errors divided by the ground-truth torso diameter, (n_samples, n_joints)."""
+def _normalised_errors(y_true, y_pred, skeleton, torso, *, partners=None):
+    """Pixel errors divided by the ground-truth torso diameter, (n_samples, n_joints).
+
+    ``partners``: an index array over the joints; joint ``j`` of ``y_pred`` is
+    then compared with joint ``partners[j]`` of ``y_true`` (the diameter stays
+    that of ``y_true``).
+    """
     if not isinstance(skeleton, Skeleton):
         raise TypeError(f"skeleton must be a Skeleton, got {type(skeleton).__name__}")
     y_true, y_pred = _check_pair(y_true, y_pred, skeleton)
@@ -61,8 +66,9 @@ def _normalised_errors(y_true, y_pred, skeleton, torso):
             f"of {list(group_a)} and the mean of {list(group_b)} coincide, so PDJ (errors "
             "relative to the diameter) is undefined for them; drop those samples or pick "
             "another torso=")
+    reference = y_true if partners is None else y_true[:, partners]
     with np.errstate(over="ignore", invalid="ignore"):
-        errors = np.linalg.norm(y_true[..., :2] - y_pred[..., :2], axis=-1)
+        errors = np.linalg.norm(reference[..., :2] - y_pred[..., :2], axis=-1)
     if not (np.isfinite(errors).all() and np.isfinite(diameter).all()):
         raise ValueError("y_true and y_pred are too large: their distances overflow float64 "
                          "(joints are (u, v) pixels)")
@@ -269,3 +275,34 @@ def normalised_errors(y_true, y_pred, *, skeleton=K2HGD, torso=None):
         threshold of the paper).
     """
     return _normalised_errors(y_true, y_pred, skeleton, torso)
+
+
+def left_right_swaps(y_true, y_pred, *, threshold=0.2, skeleton=K2HGD, torso=None):
+    """Joints placed on their mirror partner: the left/right confusions among the errors.
+
+    A joint is *swapped* when its error exceeds ``threshold`` torso diameters
+    but it lies within ``threshold`` of the true position of its partner
+    under ``skeleton.flip_permutation`` (left wrist on the right wrist, say):
+    the confusion that a person seen from behind invites in a depth image.
+    Joints on the midline (their own partner) are never swapped.
+
+    Parameters
+    ----------
+    y_true, y_pred : array-like of shape (n_samples, n_joints, 2 or 3)
+        ``(u, v[, depth])``; pixels.
+    threshold : float, default=0.2
+        In torso diameters (of ``y_true``). 0.2, the largest PDJ threshold of
+        the paper, makes the swaps a subset of the gross errors.
+    skeleton : Skeleton, default=K2HGD
+    torso : see :func:`pdj_curve`
+
+    Returns
+    -------
+    swapped : bool ndarray of shape (n_samples, n_joints)
+    """
+    check_positive(threshold, "threshold", allow_zero=True)
+    errors = _normalised_errors(y_true, y_pred, skeleton, torso)
+    partners = np.asarray(skeleton.flip_permutation)
+    to_partner = _normalised_errors(y_true, y_pred, skeleton, torso, partners=partners)
+    lateral = partners != np.arange(skeleton.n_joints)
+    return (errors > threshold) & (to_partner <= threshold) & lateral

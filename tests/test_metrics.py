@@ -4,8 +4,8 @@ from sklearn.base import BaseEstimator
 from sklearn.model_selection import GridSearchCV
 
 from structpose.camera import DepthCamera
-from structpose.metrics import (average_pdj_score, make_pdj_scorer, map_at_distance,
-                                mean_joint_error, normalised_errors, pdj_curve, pdj_score,
+from structpose.metrics import (average_pdj_score, left_right_swaps, make_pdj_scorer,
+                                map_at_distance, mean_joint_error, normalised_errors, pdj_curve, pdj_score,
                                 pdj_scorer)
 from structpose.skeleton import K2HGD
 
@@ -160,3 +160,32 @@ def test_normalised_errors_are_pixel_errors_over_the_torso_diameter_and_give_pdj
                 / K2HGD.torso_diameter(y_true[..., :2])[:, None])
     np.testing.assert_allclose(errors, expected, rtol=1e-12)
     assert pdj_score(y_true, y_pred, threshold=0.1) == pytest.approx(np.mean(errors <= 0.1))
+
+
+def test_left_right_swaps_are_gross_errors_on_the_mirror_partner():
+    y_true = _pose()[None].repeat(2, axis=0)      # torso diameter 100 px
+    right_wrist, left_wrist = K2HGD.index("RightWrist"), K2HGD.index("LeftWrist")
+    left_knee = K2HGD.index("LeftKnee")
+    y_true[:, right_wrist, :2] = [0, 50]
+    y_true[:, left_wrist, :2] = [100, 50]
+    y_pred = y_true.copy()
+    y_pred[0, right_wrist, :2] = [95, 50]          # 95 px off, 5 px from the left wrist
+    y_pred[0, left_wrist, :2] = [0, 69]            # 19 px from the right wrist: a swap
+    y_pred[1, left_wrist, :2] = [0, 71]            # 21 px from it: a gross error only
+    y_pred[1, left_knee, 0] += 15                  # 0.15: no gross error, no swap
+    y_pred[1, 0, 0] += 500                         # the head has no partner
+    swapped = left_right_swaps(y_true, y_pred)
+    assert swapped.dtype == bool and swapped.shape == (2, K2HGD.n_joints)
+    np.testing.assert_array_equal(np.argwhere(swapped), [[0, right_wrist], [0, left_wrist]])
+    # a tighter threshold: the 19 px joint is no longer on its partner
+    np.testing.assert_array_equal(np.argwhere(left_right_swaps(y_true, y_pred, threshold=0.1)),
+                                  [[0, right_wrist]])
+    # the flipped truth itself: every lateral joint more than 0.2 from its partner is swapped
+    mirrored = y_true[:, list(K2HGD.flip_permutation)]
+    far = normalised_errors(y_true, mirrored) > 0.2
+    np.testing.assert_array_equal(left_right_swaps(y_true, mirrored), far)
+    assert far.sum() > 0
+    with pytest.raises(ValueError, match="threshold"):
+        left_right_swaps(y_true, y_pred, threshold=-0.1)
+    with pytest.raises(TypeError, match="threshold"):
+        left_right_swaps(y_true, y_pred, threshold="0.2")
