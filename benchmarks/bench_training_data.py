@@ -1,8 +1,8 @@
 """Distinct training images against epochs at a fixed FCN budget (issue 14, lever 3).
 
 ``PartProposer(random_state=0)`` is trained on the first N images of one
-rendered folder (normal difficulty, seed 100; ``render_dataset`` writes it
-once, sample i the same whatever N) for ``--budget / N`` epochs, so every
+rendered folder (seed 100, normal difficulty unless ``--difficulty`` says
+otherwise; ``render_dataset`` writes it once, sample i the same whatever N) for ``--budget / N`` epochs, so every
 run sees the same number of images, the demo's 20 epochs x 1,000. Each is
 scored by its flip-averaged heat-map arg-max on the validation set (200 hard
 images, seed 12345): PDJ at 0.05-0.20, the average, the share of gross errors
@@ -19,6 +19,8 @@ Usage::
     python benchmarks/bench_training_data.py --data-dir /tmp/bench/d20k --sizes 1000 20000
     python benchmarks/bench_training_data.py --data-dir /tmp/bench/d20k --pipeline \
         --sizes 1000 10000                                                 # about 10 min
+    python benchmarks/bench_training_data.py --data-dir /tmp/bench/d10k-hard --difficulty hard \
+        --sizes 10000 --pipeline                                           # another folder
 """
 
 import argparse
@@ -39,6 +41,9 @@ def main():
     parser.add_argument("--data-dir", required=True, help="the rendered folder (made if absent)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 5000, 10000, 20000])
     parser.add_argument("--budget", type=int, default=20000, help="images seen per run")
+    parser.add_argument("--difficulty", default="normal",
+                        help="difficulty of the rendered training folder: easy, normal, hard or a "
+                             "number in [0, 1] (a folder keeps the difficulty it was made with)")
     parser.add_argument("--pipeline", action="store_true",
                         help="fit StructPose() with its defaults; score the FCN and the full model")
     args = parser.parse_args()
@@ -50,7 +55,13 @@ def main():
         data = NpyDataset(folder)
     else:
         start = time.perf_counter()
-        data = render_dataset(folder, max(args.sizes), random_state=100, n_jobs=2, verbose=1)
+        difficulty = args.difficulty
+        try:
+            difficulty = float(difficulty)
+        except ValueError:
+            pass
+        data = render_dataset(folder, max(args.sizes), difficulty=difficulty, random_state=100,
+                              n_jobs=2, verbose=1)
         print(f"rendered {len(data)} images in {time.perf_counter() - start:.0f} s")
     if len(data) < max(args.sizes):
         parser.error(f"{folder} holds {len(data)} images, fewer than {max(args.sizes)}")

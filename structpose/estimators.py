@@ -583,15 +583,15 @@ class StructPose(BaseEstimator):
         be the proposer's.
     n_rounds : int, default=1
         Rounds of the cascade (see above).
-    joint_rounds : int, default=0
+    joint_rounds : int, default=1
         Rounds of inference-embedded joint training after the cascade (the
         paper's Algorithm 1, :func:`structpose.joint.joint_round`): each
         fine-tunes the FCN and the two-tower network on their own losses plus
         ``joint_weight`` times the structured hinge, then refits the
         structured stage warm-started. Stops earlier when the total objective
-        decreases by less than ``joint_tol`` of its value. 0: the cascade
-        only, which was as good on the validation set (``benchmarks/RESULTS.md``).
-        Needs ``n_rounds=1``.
+        decreases by less than ``joint_tol`` of its value. One round: the best
+        measured on both validation sets (a second added no more); 0: the
+        cascade only. Needs ``n_rounds=1``.
     joint_weight : float, default=1.0
         ``lambda`` of joint training.
     joint_tol : float, default=1e-3
@@ -631,7 +631,7 @@ class StructPose(BaseEstimator):
     """
 
     def __init__(self, proposer=None, appearance=None, structure=None, *, n_rounds=1,
-                 joint_rounds=0, joint_weight=1.0, joint_tol=1e-3, memory=None, n_jobs=None,
+                 joint_rounds=1, joint_weight=1.0, joint_tol=1e-3, memory=None, n_jobs=None,
                  random_state=None, verbose=0):
         self.proposer = proposer
         self.appearance = appearance
@@ -705,7 +705,8 @@ class StructPose(BaseEstimator):
         check_positive(self.joint_tol, "joint_tol", allow_zero=True)
         if self.joint_rounds and self.n_rounds != 1:
             raise ValueError(f"joint_rounds={self.joint_rounds} needs n_rounds=1, got "
-                             f"n_rounds={self.n_rounds}")
+                             f"n_rounds={self.n_rounds}; set joint_rounds=0 to cascade "
+                             "without joint training")
         if self.memory is not None and not isinstance(self.memory, (str, Path)) \
                 and not hasattr(self.memory, "cache"):
             raise TypeError(f"memory must be a folder path or a joblib.Memory, got "

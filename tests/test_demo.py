@@ -23,13 +23,14 @@ def test_demo_writes_a_report_whose_numbers_its_saved_model_reproduces(tmp_path,
     assert "Table 1" in text and "changed parameters: proposer__n_epochs=1" in text
 
     saved = json.loads((tmp_path / "report" / "results.json").read_text())
-    assert saved["methods"].keys() == {"FCN", "FCN+MatchNet", "Full model", "Full, joint",
+    assert saved["methods"].keys() == {"FCN", "FCN+MatchNet", "Full, cascade", "Full model",
                                        "Dense PS"}
     assert saved["config"]["n_train"] == 24 and saved["config"]["n_test"] == 6
     for row in saved["methods"].values():
         assert len(row["pdj"]) == 4 and np.all(np.diff(row["pdj"]) >= 0)
         # a gross error fails every threshold: PDJ@0.20 counts d <= 0.2, gross d > 0.2
         assert row["gross_errors"] + row["pdj"][-1] == pytest.approx(1.0, abs=1e-12)
+        assert 0 <= row["left_right_swaps"] <= row["gross_errors"]
 
     # the saved model and the cached test set give the report's full-model row back
     from structpose.demo import cached_depth_poses

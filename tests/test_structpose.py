@@ -54,7 +54,7 @@ def test_cascade_rounds_recentre_the_windows(data):
     X, y = data
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        model = tiny_model(n_rounds=2).fit(X, y)
+        model = tiny_model(n_rounds=2, joint_rounds=0).fit(X, y)
     assert len(model.structures_) == 2
     first = model.structures_[0].predict(
         model.appearance_.transform(model.proposer_.transform(X[:4])))
@@ -160,11 +160,13 @@ def test_memory_caches_the_cascades_structured_stage(data, tmp_path, monkeypatch
     monkeypatch.setattr(PictorialStructureSVM, "fit", counted)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        first = tiny_model(memory=tmp_path).fit(X, y)
+        first = tiny_model(memory=tmp_path, joint_rounds=0).fit(X, y)
         again = clone(first).fit(X, y)
         other = clone(first).set_params(structure__C=0.1).fit(X, y)
-    # the refit with equal parameters loads the structured stage; another C fits it
-    assert fits == [0.01, 0.1]
+        clone(first).set_params(joint_rounds=1).fit(X, y)
+    # the refit with equal parameters loads the structured stage; another C fits it, and
+    # joint training fits only its own warm-started refit
+    assert fits == [0.01, 0.1, 0.01]
     np.testing.assert_array_equal(again.structure_.coef_, first.structure_.coef_)
     assert other.structure_.C == 0.1
 
