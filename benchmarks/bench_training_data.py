@@ -5,8 +5,8 @@ rendered folder (seed 100, normal difficulty unless ``--difficulty`` says
 otherwise; ``render_dataset`` writes it once, sample i the same whatever N) for ``--budget / N`` epochs, so every
 run sees the same number of images, the demo's 20 epochs x 1,000. Each is
 scored by its flip-averaged heat-map arg-max on the validation set (200 hard
-images, seed 12345): PDJ at 0.05-0.20, the average, the share of gross errors
-(> 0.2 torso diameters) and the fit time.
+images, seed 12345): PDJ at 0.05-0.20, the average, the shares of gross errors
+(> 0.2 torso diameters) and of left/right swaps among the joints, and the fit time.
 
 ``--pipeline`` trains the whole ``StructPose(random_state=0)`` with its
 defaults instead (``proposer__n_epochs="auto"`` gives the same budget) and
@@ -33,7 +33,8 @@ from sklearn.exceptions import ConvergenceWarning
 
 from structpose import PartProposer, StructPose
 from structpose.datasets import NpyDataset, make_depth_poses, render_dataset
-from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
+from structpose.metrics import (PAPER_THRESHOLDS, left_right_swaps, normalised_errors,
+                                pdj_curve)
 
 
 def main():
@@ -68,7 +69,7 @@ def main():
     X_val, y_val = make_depth_poses(200, difficulty="hard", random_state=12345)
 
     print(f"{'images x epochs':>16s} {'row':>5s} {'PDJ@.05':>7s} {'@.10':>6s} {'@.15':>6s} "
-          f"{'@.20':>6s} {'avg':>6s} {'gross':>6s} {'fit s':>6s}")
+          f"{'@.20':>6s} {'avg':>6s} {'gross':>6s} {'swaps':>6s} {'fit s':>6s}")
     for n in args.sizes:
         start = time.perf_counter()
         with warnings.catch_warnings():
@@ -86,8 +87,10 @@ def main():
             pred = estimator.predict(X_val)
             pdj = 100 * pdj_curve(y_val, pred, PAPER_THRESHOLDS)[1]
             gross = 100 * np.mean(normalised_errors(y_val, pred) > 0.2)
+            swaps = 100 * np.mean(left_right_swaps(y_val, pred))
             print(f"{f'{n} x {epochs}':>16s} {row:>5s} {pdj[0]:7.1f} {pdj[1]:6.1f} {pdj[2]:6.1f} "
-                  f"{pdj[3]:6.1f} {pdj.mean():6.2f} {gross:5.1f}% {seconds:6.0f}", flush=True)
+                  f"{pdj[3]:6.1f} {pdj.mean():6.2f} {gross:5.1f}% {swaps:5.1f}% {seconds:6.0f}",
+                  flush=True)
 
 
 if __name__ == "__main__":

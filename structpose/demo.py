@@ -69,8 +69,8 @@ def cached_depth_poses(n_samples, *, difficulty, random_state, cache_dir=None, n
     """:func:`~structpose.datasets.make_depth_poses`, cached on disk.
 
     Depth is stored as uint16 millimetres (the renderer quantises to 1 mm, so
-    this is lossless) in an ``.npz`` keyed by the arguments and the package
-    version.
+    this is lossless) in an ``.npz`` keyed by the arguments, the package
+    version and :data:`~structpose.datasets.synthetic.RENDERER_VERSION`.
 
     Returns
     -------
@@ -78,9 +78,10 @@ def cached_depth_poses(n_samples, *, difficulty, random_state, cache_dir=None, n
     y : ndarray of shape (n_samples, 19, 3), float64
     """
     from . import __version__
+    from .datasets.synthetic import RENDERER_VERSION
 
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    key = f"{__version__}-{n_samples}-{difficulty}-{random_state}"
+    key = f"{__version__}-r{RENDERER_VERSION}-{n_samples}-{difficulty}-{random_state}"
     path = cache_dir / f"depth_poses_{hashlib.sha1(key.encode()).hexdigest()[:12]}.npz"
     if path.exists():
         try:

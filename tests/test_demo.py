@@ -43,3 +43,17 @@ def test_demo_writes_a_report_whose_numbers_its_saved_model_reproduces(tmp_path,
     assert results["methods"]["Full model"]["pdj"] == saved["methods"]["Full model"]["pdj"]
     assert {p.name for p in (tmp_path / "report").iterdir()} >= {
         "results.json", "model.joblib", "pdj_curves.png", "per_joint_pdj.png", "predictions.png"}
+
+
+def test_the_cache_is_keyed_on_the_renderer_version(tmp_path, monkeypatch):
+    from structpose.datasets import synthetic
+    from structpose.demo import cached_depth_poses
+
+    X, y = cached_depth_poses(2, difficulty="hard", random_state=5, cache_dir=tmp_path)
+    np.testing.assert_array_equal(cached_depth_poses(2, difficulty="hard", random_state=5,
+                                                     cache_dir=tmp_path)[1], y)
+    assert len(list(tmp_path.glob("*.npz"))) == 1
+    # another renderer renders again instead of returning the old images
+    monkeypatch.setattr(synthetic, "RENDERER_VERSION", synthetic.RENDERER_VERSION + 1)
+    cached_depth_poses(2, difficulty="hard", random_state=5, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npz"))) == 2

@@ -22,7 +22,11 @@ from ._poses import LIMITS, forward_kinematics, sample_pose
 from ._render import render
 from ._scene import sample_placement, sample_scenery
 
-__all__ = ["make_depth_poses", "DIFFICULTIES", "BODIES"]
+__all__ = ["make_depth_poses", "DIFFICULTIES", "BODIES", "RENDERER_VERSION"]
+
+RENDERER_VERSION = 1
+"""Raised whenever the same arguments render different images, so that caches
+of rendered data (the demo's) are keyed on it and never return stale images."""
 
 DIFFICULTIES = {"easy": 0.0, "normal": 0.5, "hard": 1.0}
 """Named difficulty levels and the numeric level each stands for."""
