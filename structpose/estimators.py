@@ -27,6 +27,7 @@ from .candidates import check_proposals, read_depth, subgrid_offsets
 from .datasets.base import (PREDICT_CHUNK, DepthDataset, as_dataset, image_chunks,
                             predict_labelled, training_subset)
 from .inference import dense_max_sum
+from .inference.tree import expanded_weights
 from .learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
                        SubgradientSSVM)
 from .learners.base import BaseSSVM
@@ -520,13 +521,18 @@ class PictorialStructureSVM(BaseEstimator):
         person = proposals.person_depth
         cell_depth = read_depth(proposals.depth, np.broadcast_to(cell_uv, (n, h, w, 2)), person)
         unary = maps * self.unary_coef_[None, :, 0, None, None]
+        # The model measures every edge's offset from its training mean (the
+        # difference of the anchors); expanded weights measure it from zero.
+        edges = self.skeleton.edges
+        deformation, _ = expanded_weights(self.deformation_,
+                                          self.anchors_[edges[:, 0]] - self.anchors_[edges[:, 1]])
         joints = np.empty((n, k, 3))
         for i in range(n):
             # One call per image: the metric pitch of the cells depends on the person's depth.
             size_u, size_v = camera.model_pixel_size(person[i])
             origin = camera.to_model_frame(np.array([[[offset, offset, 1.0]]]), person[i:i + 1])
             cells, _ = dense_max_sum(
-                unary[i:i + 1], cell_depth[i:i + 1] / MODEL_UNIT, self.deformation_,
+                unary[i:i + 1], cell_depth[i:i + 1] / MODEL_UNIT, deformation,
                 self.skeleton, cell_size=(stride * size_u, stride * size_v),
                 origin=tuple(origin[0, 0, :2]), depth_step=depth_step / MODEL_UNIT)
             r, c = cells[0, :, 0], cells[0, :, 1]

@@ -252,3 +252,39 @@ def test_learner_instance_is_cloned(data):
     # given here, a solver setting overrides the instance's
     model.set_params(max_iter=2, tol=0.5).fit(P[:10], y[:10])
     assert (model.learner_.base_learner_.max_iter, model.learner_.base_learner_.tol) == (2, 0.5)
+
+
+def test_predict_dense_is_the_models_own_max_sum_over_every_cell(data):
+    """Dense inference scores cells as the fitted model scores candidates: deformations
+    measured from the anchors (each edge's mean training offset), not from zero."""
+    from structpose.inference import tree_max_sum
+    from structpose.inference.dense import dense_candidates
+
+    (P, y), _ = data
+    model = PictorialStructureSVM(n_types=1, learner="frank_wolfe", C=1.0, max_iter=20,
+                                  max_cccp_iter=1, random_state=0)
+    with pytest.warns(Warning):
+        model.fit(P, y)
+    assert np.abs(model.anchors_).max() > 1.0      # limbs sit decimetres from the head
+    rng = np.random.default_rng(0)
+    stride, offset = 16, 7.5                           # a coarse 14 x 16 map: 224 cells
+    maps = rng.uniform(size=(2, K2HGD.n_joints, 14, 16))
+    dense = Proposals(P.positions[:2], P.heat[:2], peaks=P.peaks[:2], depth=P.depth[:2],
+                      window=P.window, spacing=P.spacing, heatmaps=maps, heatmap_stride=stride,
+                      heatmap_offset=offset)
+    joints = model.predict_dense(dense, depth_step=0.05)
+
+    rows, cols = np.mgrid[0:14, 0:16]
+    uv = np.stack([offset + stride * cols, offset + stride * rows], axis=-1)
+    person = dense.person_depth
+    depth = read_depth(dense.depth, np.broadcast_to(uv, (2, 14, 16, 2)), person)
+    camera = model.check_image_shape(dense.depth.shape[1:])
+    for i in range(2):
+        # the reference: every cell a candidate in the model frame, anchored, matrix messages
+        unary, cells = dense_candidates(maps[i:i + 1] * model.unary_coef_[None, :, 0, None, None],
+                                        depth[i:i + 1] / MODEL_UNIT, depth_step=0.05 / MODEL_UNIT)
+        uvz = np.concatenate([np.broadcast_to(uv.reshape(-1, 2), (1, K2HGD.n_joints, 224, 2)),
+                              cells[..., 2:] * MODEL_UNIT], axis=-1)
+        positions = camera.to_model_frame(uvz, person[i:i + 1]) - model.anchors_[None, :, None]
+        best, _ = tree_max_sum(unary, positions, model.deformation_, K2HGD, method="matrix")
+        np.testing.assert_array_equal(joints[i, :, :2], uv.reshape(-1, 2)[best[0]])

@@ -30,22 +30,9 @@ import numpy as np
 from ._kernels import backtrack, kernel_array, part_table
 from ._validation import check_chunk_size, check_configs, check_mixture_inputs
 from .losses import DECOMPOSABLE_LOSSES, part_losses
-from .tree import TreePasses, matrix_message, pair_cost
+from .tree import TreePasses, expanded_weights, matrix_message, pair_cost
 
 __all__ = ["mixture_max_sum", "mixture_score", "mixture_loss_augmented_max_sum"]
-
-
-def _expanded_weights(W, offsets):
-    """Weights and constants of ``w . psi(d - mu)`` written as ``w' . psi(d) + c``.
-
-    ``w_l (d - mu) + w_q (d - mu)^2 = (w_l - 2 w_q mu) d + w_q d^2 + (w_q mu^2 - w_l mu)``
-    per axis, so the offset costs nothing in the message kernel.
-    """
-    linear, quadratic = W[..., 0::2], W[..., 1::2]
-    expanded = W.copy()
-    expanded[..., 0::2] = linear - 2 * quadratic * offsets
-    constant = (quadratic * offsets * offsets - linear * offsets).sum(axis=-1)
-    return expanded, constant
 
 
 class MixtureProblem(TreePasses):
@@ -65,7 +52,7 @@ class MixtureProblem(TreePasses):
         self._positions = kernel_array(part_table(positions))
         self._table = self._positions.reshape(-1, n, 3)
         self._width = self._positions.shape[1]
-        self._expanded, self._constant = _expanded_weights(W, offsets)
+        self._expanded, self._constant = expanded_weights(W, offsets)
 
     def _typed_message(self, values, sl, src, dst, edges, sign):
         """Messages (C, E, T, n): per line type ``t``, ``max_i values[i] - cost_t``.

@@ -43,7 +43,7 @@ import numpy as np
 from ._kernels import backtrack, kernel_array, matrix_messages, part_table
 from ._validation import check_chunk_size, check_configs, check_tree_inputs
 
-__all__ = ["tree_max_sum", "configuration_score"]
+__all__ = ["tree_max_sum", "configuration_score", "expanded_weights"]
 
 # Work buffers of one chunk of images stay near _CHUNK_BYTES, so peak memory
 # does not grow with the batch (the compiled message kernels themselves only
@@ -70,6 +70,32 @@ def pair_cost(child_pos, parent_pos, w):
     return (d[..., 0] * (w[..., 0] + d[..., 0] * w[..., 1])
             + d[..., 1] * (w[..., 2] + d[..., 1] * w[..., 3])
             + d[..., 2] * (w[..., 4] + d[..., 2] * w[..., 5]))
+
+
+def expanded_weights(W, offsets):
+    """Weights and constants of ``w . psi(d - mu)`` written as ``w' . psi(d) + c``.
+
+    ``w_l (d - mu) + w_q (d - mu)^2 = (w_l - 2 w_q mu) d + w_q d^2 + (w_q mu^2 - w_l mu)``
+    per axis, so an offset that deformations are measured from costs nothing
+    in the message kernels (and the distance transforms take ``w'`` as it is).
+
+    Parameters
+    ----------
+    W : ndarray of shape (..., 6)
+        ``[w_x, w_xx, w_y, w_yy, w_z, w_zz]`` rows.
+    offsets : ndarray of shape (..., 3), broadcastable against ``W[..., ::2]``
+        ``mu`` of each row.
+
+    Returns
+    -------
+    expanded : ndarray of shape (..., 6)
+    constant : ndarray of shape (...)
+    """
+    linear, quadratic = W[..., 0::2], W[..., 1::2]
+    expanded = W.copy()
+    expanded[..., 0::2] = linear - 2 * quadratic * offsets
+    constant = (quadratic * offsets * offsets - linear * offsets).sum(axis=-1)
+    return expanded, constant
 
 
 def configuration_score(unary, positions, deformation, skeleton, configs):
