@@ -563,8 +563,10 @@ class StructPose(BaseEstimator):
     (two-tower unary features) and ``structure`` (the latent structural SVM
     over the candidates). ``fit(X, y)`` follows the paper's Algorithm 1 on
     CPU or GPU: train the FCN, turn its heat maps into proposals, train the
-    appearance network on them, then learn the structured SVM on the
-    appearance features of ``structure.max_samples`` of the images. The
+    appearance network on them, learn the structured SVM on the appearance
+    features of ``structure.max_samples`` of the images, then (by default
+    one round) fine-tune both networks through the structured hinge and
+    refit the structured SVM (``joint_rounds``). The
     stages are cloned in ``fit`` and tuned with nested names, e.g.
     ``StructPose().set_params(structure__C=0.1, proposer__n_epochs=10)``.
 
