@@ -44,13 +44,14 @@ def _check_pair(y_true, y_pred, skeleton, n_dims=(2, 3)):
     return y_true, y_pred
 
 
-def _normalised_errors(y_true, y_pred, skeleton, torso, *, partners=None):
-    """Pixel errors divided by the ground-truth torso diameter, (n_samples, n_joints).
+def _normalised_errors(y_true, y_pred, skeleton, torso):
+    """Pixel errors divided by the ground-truth torso diameter, (n_samples, n_joints)."""
+    y_true, y_pred, diameter = _checked_diameters(y_true, y_pred, skeleton, torso)
+    return _over_diameter(y_true, y_pred, diameter)
 
-    ``partners``: an index array over the joints; joint ``j`` of ``y_pred`` is
-    then compared with joint ``partners[j]`` of ``y_true`` (the diameter stays
-    that of ``y_true``).
-    """
+
+def _checked_diameters(y_true, y_pred, skeleton, torso):
+    """Validated ``y_true``, ``y_pred`` and the torso diameter of each true pose, (n_samples,)."""
     if not isinstance(skeleton, Skeleton):
         raise TypeError(f"skeleton must be a Skeleton, got {type(skeleton).__name__}")
     y_true, y_pred = _check_pair(y_true, y_pred, skeleton)
@@ -66,7 +67,11 @@ def _normalised_errors(y_true, y_pred, skeleton, torso, *, partners=None):
             f"of {list(group_a)} and the mean of {list(group_b)} coincide, so PDJ (errors "
             "relative to the diameter) is undefined for them; drop those samples or pick "
             "another torso=")
-    reference = y_true if partners is None else y_true[:, partners]
+    return y_true, y_pred, diameter
+
+
+def _over_diameter(reference, y_pred, diameter):
+    """``||(u, v)_pred - (u, v)_reference||`` over each pose's diameter, (n_samples, n_joints)."""
     with np.errstate(over="ignore", invalid="ignore"):
         errors = np.linalg.norm(reference[..., :2] - y_pred[..., :2], axis=-1)
     if not (np.isfinite(errors).all() and np.isfinite(diameter).all()):
@@ -301,8 +306,9 @@ def left_right_swaps(y_true, y_pred, *, threshold=0.2, skeleton=K2HGD, torso=Non
     swapped : bool ndarray of shape (n_samples, n_joints)
     """
     check_positive(threshold, "threshold", allow_zero=True)
-    errors = _normalised_errors(y_true, y_pred, skeleton, torso)
+    y_true, y_pred, diameter = _checked_diameters(y_true, y_pred, skeleton, torso)
     partners = np.asarray(skeleton.flip_permutation)
-    to_partner = _normalised_errors(y_true, y_pred, skeleton, torso, partners=partners)
+    errors = _over_diameter(y_true, y_pred, diameter)
+    to_partner = _over_diameter(y_true[:, partners], y_pred, diameter)
     lateral = partners != np.arange(skeleton.n_joints)
     return (errors > threshold) & (to_partner <= threshold) & lateral
