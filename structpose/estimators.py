@@ -598,8 +598,8 @@ class StructPose(BaseEstimator):
         ``joint_weight`` times the structured hinge, then refits the
         structured stage warm-started. Stops earlier when the total objective
         decreases by less than ``joint_tol`` of its value. 0, the cascade
-        only: with the default FCN schedule a round changed validation PDJ
-        by -0.2 and +0.4 points, for about 80 s of fit on 2 cores
+        only: with the default FCN schedule a round did not help on the
+        validation sets and costs over a minute of fit on 2 cores
         (``benchmarks/RESULTS.md``). Needs ``n_rounds=1``.
     joint_weight : float, default=1.0
         ``lambda`` of joint training.

@@ -5,8 +5,8 @@ from sklearn.model_selection import GridSearchCV
 
 from structpose.camera import DepthCamera
 from structpose.metrics import (average_pdj_score, left_right_swaps, make_pdj_scorer,
-                                map_at_distance, mean_joint_error, normalised_errors, pdj_curve, pdj_score,
-                                pdj_scorer)
+                                map_at_distance, mean_joint_error, normalised_errors, pdj_curve,
+                                pdj_score, pdj_scorer)
 from structpose.skeleton import K2HGD
 
 
