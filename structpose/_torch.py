@@ -1,9 +1,12 @@
 """Torch plumbing shared by the neural stages (proposals and appearance).
 
-Three jobs, each done once here:
+The jobs, each done once here:
 
 * :func:`resolve_device` turns the estimators' ``device`` parameter into a
   :class:`torch.device` (``"auto"`` picks CUDA when available);
+* :func:`resolve_precision` / :func:`mixed_precision` turn the ``precision``
+  parameter into the autocast dtype of a fit (``"auto"`` picks bfloat16 where
+  the hardware computes it natively);
 * :func:`seeded` makes a fit reproducible on CPU for a fixed ``random_state``
   without leaving torch's global state (RNG, deterministic-algorithms flag,
   cuDNN flags) changed afterwards;
@@ -31,8 +34,9 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .utils.launch import torchrun_rank
+from .utils.validation import check_choice
 
-__all__ = ["resolve_device", "seeded", "cpu_state", "to_device", "fold_batch_norm",
+__all__ = ["resolve_device", "PRECISIONS", "resolve_precision", "mixed_precision", "seeded", "cpu_state", "to_device", "fold_batch_norm",
            "read_batches", "Replicas"]
 
 
@@ -75,6 +79,57 @@ def resolve_device(device):
         raise ValueError(
             f"device={device!r} but CUDA is not available; use device='auto' or 'cpu'")
     return resolved
+
+
+PRECISIONS = ("auto", "float32", "bfloat16")
+"""The values of the neural estimators' ``precision`` parameter."""
+
+
+def _native_bfloat16(device):
+    """Whether ``device`` computes bfloat16 convolutions natively (not by emulation)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu" and torch.backends.mkldnn.is_available():
+        # oneDNN runs bfloat16 convolutions on AMX tiles or AVX-512 BF16
+        # units; elsewhere it converts, slower than float32.
+        return any(getattr(torch.cpu, name, lambda: False)()
+                   for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+    return False
+
+
+def resolve_precision(precision, device):
+    """The reduced dtype a network trains in under autocast, or None for float32.
+
+    Parameters
+    ----------
+    precision : {"auto", "float32", "bfloat16"}
+        ``"bfloat16"``: mixed precision, the convolutions' inputs and outputs
+        in bfloat16 (:func:`torch.autocast`), the weights, the optimiser
+        state and the loss in float32. ``"auto"``: bfloat16 where ``device``
+        computes it natively (a CUDA GPU with bfloat16 support, a CPU with
+        AMX or AVX-512 BF16), float32 elsewhere.
+    device : torch.device
+
+    Returns
+    -------
+    dtype : torch.dtype or None
+
+    Raises
+    ------
+    ValueError
+        If ``precision`` is not one of :data:`PRECISIONS`.
+    """
+    check_choice(precision, "precision", PRECISIONS)
+    if precision == "bfloat16" or (precision == "auto" and _native_bfloat16(device)):
+        return torch.bfloat16
+    return None
+
+
+def mixed_precision(device, dtype):
+    """:func:`torch.autocast` to ``dtype`` on ``device`` (a no-op for None: float32)."""
+    if dtype is None:
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=dtype)
 
 
 @contextlib.contextmanager

@@ -27,11 +27,12 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
-from ._torch import Replicas, cpu_state, fold_batch_norm, resolve_device, seeded, to_device
+from ._torch import (PRECISIONS, Replicas, cpu_state, fold_batch_norm, mixed_precision,
+                     resolve_device, resolve_precision, seeded, to_device)
 from .candidates import CHUNK, check_proposals, read_depth
 from .datasets.base import training_subset
 from .utils.progress import progress
-from .utils.validation import check_consistent_samples, check_joints, check_positive
+from .utils.validation import check_choice, check_consistent_samples, check_joints, check_positive
 
 __all__ = ["extract_patches", "normalize_patches", "box_iou", "MatchNet", "PartAppearance"]
 
@@ -301,9 +302,13 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         None: all. Each epoch draws ``n_pairs`` pairs, so more images add
         variety, not cost.
     device : str or torch.device, default="auto"
+    precision : {"auto", "float32", "bfloat16"}, default="auto"
+        Arithmetic of training, as in :class:`~structpose.proposals.PartProposer`:
+        bfloat16 mixed precision where the device computes it natively,
+        float32 elsewhere; inference is float32 either way.
     random_state : int, RandomState instance or None, default=None
         Seeds K-means, pair sampling and the network; fits on CPU are
-        reproducible for a fixed value.
+        reproducible for a fixed value and precision.
     verbose : int, default=0
 
     Attributes
@@ -327,7 +332,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
     def __init__(self, n_templates=10, patch_size=32, *, n_epochs=8, lr=0.1, momentum=0.9,
                  weight_decay=5e-4, batch_size=128, n_pairs=16000, iou_threshold=0.5,
                  hard_negative_fraction=0.5, width=16, max_samples=2000,
-                 device="auto", random_state=None, verbose=0):
+                 device="auto", precision="auto", random_state=None, verbose=0):
         self.n_templates = n_templates
         self.patch_size = patch_size
         self.n_epochs = n_epochs
@@ -341,6 +346,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         self.width = width
         self.max_samples = max_samples
         self.device = device
+        self.precision = precision
         self.random_state = random_state
         self.verbose = verbose
 
@@ -362,6 +368,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
                              f"{self.hard_negative_fraction!r}")
         if self.patch_size < 32 or self.patch_size % 2:
             raise ValueError(f"patch_size must be even and >= 32, got {self.patch_size}")
+        check_choice(self.precision, "precision", PRECISIONS)
 
     @staticmethod
     def _check_spacing(proposals):
@@ -459,6 +466,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             templates[part] = kmeans.cluster_centers_.reshape(templates.shape[1:])
 
         device = resolve_device(self.device)
+        dtype = resolve_precision(self.precision, device)
         replicas = Replicas(device)
         history = {"train_loss": [], "train_accuracy": []}
         with seeded(rng, device) as generator:
@@ -489,7 +497,8 @@ class PartAppearance(TransformerMixin, BaseEstimator):
                     paired = template_tensor[part[batch] * self.n_templates
                                              + template[batch]].to(device)
                     labels_t = torch.from_numpy(target[batch]).to(device)
-                    logits = trained(candidate, paired)
+                    with mixed_precision(device, dtype):
+                        logits = trained(candidate, paired).float()
                     loss = F.cross_entropy(logits, labels_t)
                     optimizer.zero_grad()
                     loss.backward()

@@ -24,8 +24,8 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 from torch import nn
 
-from ._torch import (Replicas, cpu_state, fold_batch_norm, read_batches, resolve_device, seeded,
-                     to_device)
+from ._torch import (PRECISIONS, Replicas, cpu_state, fold_batch_norm, mixed_precision,
+                     read_batches, resolve_device, resolve_precision, seeded, to_device)
 from .candidates import (CHUNK, Proposals, grid_offsets, image_median, person_depth, read_depth,
                          subgrid_offsets)
 from .datasets.base import DepthDataset, as_dataset, image_chunks
@@ -270,9 +270,15 @@ class PartProposer(TransformerMixin, BaseEstimator):
         do not depend on it.
     device : str or torch.device, default="auto"
         ``"auto"`` uses CUDA when available.
+    precision : {"auto", "float32", "bfloat16"}, default="auto"
+        Arithmetic of training (:func:`~structpose._torch.resolve_precision`):
+        ``"auto"`` trains in bfloat16 mixed precision where the device
+        computes it natively (AMX or AVX-512 BF16 CPUs, CUDA GPUs with
+        bfloat16) and in float32 elsewhere; mixed precision about halves the
+        training time at the same accuracy. Inference is float32 either way.
     random_state : int, RandomState instance or None, default=None
         Seeds the split, initialisation, shuffling and augmentation; fits on
-        CPU are reproducible for a fixed value.
+        CPU are reproducible for a fixed value and precision.
     verbose : int, default=0
         Show a progress bar (with ETA) over the training batches of all epochs.
 
@@ -311,7 +317,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                  max_shift=16,
                  width=16, validation_fraction=0.1, n_iter_no_change=3, tol=1e-3,
                  keep_heatmaps=True, flip_test=True, num_workers=0, device="auto",
-                 random_state=None, verbose=0):
+                 precision="auto", random_state=None, verbose=0):
         self.skeleton = skeleton
         self.n_epochs = n_epochs
         self.solver = solver
@@ -333,6 +339,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         self.flip_test = flip_test
         self.num_workers = num_workers
         self.device = device
+        self.precision = precision
         self.random_state = random_state
         self.verbose = verbose
 
@@ -357,6 +364,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         check_positive(self.max_shift, "max_shift", integer=True, allow_zero=True)
         check_positive(self.num_workers, "num_workers", integer=True, allow_zero=True)
         check_bool(self.flip_test, "flip_test")
+        check_choice(self.precision, "precision", PRECISIONS)
         if not 0 < self.validation_fraction < 1:
             raise ValueError(f"validation_fraction must be in (0, 1), got "
                              f"{self.validation_fraction!r}")
@@ -412,6 +420,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
             return torch.from_numpy(images), torch.from_numpy(uv).float()
 
         device = resolve_device(self.device)
+        dtype = resolve_precision(self.precision, device)
         perm = torch.as_tensor(np.array(self.skeleton.flip_permutation))
 
         replicas = Replicas(device)
@@ -448,7 +457,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                               torch.randint(-self.max_shift, self.max_shift + 1, (len(b), 2),
                                             generator=generator)) for b in step]
                     images, moved = augment(images, joints, *draws[replicas.rank], perm)
-                    loss = self._loss(trained, images.to(device), moved.to(device), heat_shape)
+                    loss = self._loss(trained, images.to(device), moved.to(device), dtype)
                     optimizer.zero_grad()
                     loss.backward()
                     if self.solver == "sgd":
@@ -469,7 +478,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                                               num_workers=self.num_workers):
                         images, joints = tensors(*batch)
                         val += self._loss(network, images.to(device), joints.to(device),
-                                          heat_shape).item() * len(images)
+                                          dtype).item() * len(images)
                 history["val_loss"].append(replicas.sum(val) / n_val)
                 bar.set_postfix(epoch=epoch + 1, train=f"{history['train_loss'][-1]:.4g}",
                                 val=f"{history['val_loss'][-1]:.4g}")
@@ -504,8 +513,11 @@ class PartProposer(TransformerMixin, BaseEstimator):
         return torch.optim.Adam(network.parameters(), lr=0.001 if self.lr is None else self.lr,
                                 weight_decay=self.weight_decay)
 
-    def _loss(self, network, images, joints, heat_shape):
-        return self._heatmap_loss(network(images[:, None]), joints)
+    def _loss(self, network, images, joints, dtype):
+        """The training loss of images (B, H, W), the network run under autocast to ``dtype``."""
+        with mixed_precision(images.device, dtype):
+            heatmaps = network(images[:, None])
+        return self._heatmap_loss(heatmaps.float(), joints)
 
     def _heatmap_loss(self, heatmaps, joints):
         """The FCN's training loss of heat maps (B, K, h, w) against joints (B, K, 2) pixels."""

@@ -218,6 +218,29 @@ def test_training_loss_decreases(data):
     assert est.n_positive_ > 0
 
 
+@pytest.mark.parametrize("precision, dtype", [("float32", torch.float32),
+                                              ("bfloat16", torch.bfloat16)])
+def test_training_runs_the_towers_in_the_requested_precision(data, monkeypatch, precision,
+                                                              dtype):
+    _, y, p = data
+    seen = []
+    forward = MatchNet.forward
+
+    def recording(self, *args):
+        out = forward(self, *args)
+        seen.append(out.dtype)
+        return out
+
+    monkeypatch.setattr(MatchNet, "forward", recording)
+    est = small_appearance(n_epochs=8, n_pairs=512, width=8, lr=0.05,
+                           precision=precision).fit(p, y)
+    assert set(seen) == {dtype}
+    loss = est.history_["train_loss"]
+    assert np.mean(loss[-2:]) < 0.9 * loss[0]
+    assert {w.dtype for w in est.network_.parameters()} == {torch.float32}
+    assert est.transform(p).features.dtype == np.float32
+
+
 def test_fit_is_deterministic(data, fitted):
     _, y, p = data
     again = small_appearance().fit(p, y)
@@ -266,6 +289,8 @@ def test_bad_input(fitted, data):
         small_appearance(patch_size=31).fit(p, y)
     with pytest.raises(ValueError, match="hard_negative_fraction"):
         small_appearance(hard_negative_fraction=1.5).fit(p, y)
+    with pytest.raises(ValueError, match="precision must be one of"):
+        small_appearance(precision="half").fit(p, y)
     far = y.copy()
     far[..., 0] += 500
     with pytest.raises(ValueError, match="no positive"):

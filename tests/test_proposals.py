@@ -454,6 +454,52 @@ def test_resolve_device():
         resolve_device(3)
 
 
+def test_resolve_precision(monkeypatch):
+    from structpose import _torch
+    cpu = torch.device("cpu")
+    assert _torch.resolve_precision("float32", cpu) is None
+    assert _torch.resolve_precision("bfloat16", cpu) is torch.bfloat16
+    for native, expected in ((True, torch.bfloat16), (False, None)):
+        monkeypatch.setattr(_torch, "_native_bfloat16", lambda device, native=native: native)
+        assert _torch.resolve_precision("auto", cpu) is expected
+    with pytest.raises(ValueError, match="precision must be one of"):
+        _torch.resolve_precision("float16", cpu)
+
+
+@pytest.mark.parametrize("precision, dtype", [("float32", torch.float32),
+                                              ("bfloat16", torch.bfloat16)])
+def test_training_runs_the_network_in_the_requested_precision(data, monkeypatch, precision, dtype):
+    X, y = data
+    seen = []
+    forward = HeatmapFCN.forward
+
+    def recording(self, depth):
+        out = forward(self, depth)
+        seen.append((torch.is_grad_enabled(), out.dtype))
+        return out
+
+    monkeypatch.setattr(HeatmapFCN, "forward", recording)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        est = small_proposer(n_epochs=4, width=8, batch_size=2, precision=precision).fit(X, y)
+    training = {d for grad, d in seen if grad}
+    assert training == {dtype}
+    loss = est.history_["train_loss"]
+    assert loss[-1] < 0.8 * loss[0]
+    # the weights stay float32, and inference runs in float32
+    assert {p.dtype for p in est.network_.parameters()} == {torch.float32}
+    seen.clear()
+    assert est.predict_heatmaps(X[:2]).dtype == np.float32
+    assert {d for _, d in seen} == {torch.float32}
+
+
+def test_bad_precision_is_refused_before_training(data, monkeypatch):
+    X, y = data
+    monkeypatch.setattr(HeatmapFCN, "__init__", None)     # training would fail loudly
+    with pytest.raises(ValueError, match="precision must be one of"):
+        small_proposer(precision="half").fit(X, y)
+
+
 # -- test-time flip averaging -------------------------------------------------
 
 
