@@ -195,12 +195,13 @@ class PartProposer(TransformerMixin, BaseEstimator):
         Defines the parts (one heat map each) and the flip pairs.
     n_epochs : int or "auto", default="auto"
         Passes over the training split (the length of the cosine decay).
-        ``"auto"`` trains on a budget of 30,000 images seen:
-        ``ceil(30000 / n_samples)`` epochs (30 for 1,000 images, 3 for
-        10,000), about 3.5 minutes on 2 CPU cores whatever the data size:
-        at a fixed budget distinct images beat repeated epochs on
-        validation, and 30,000 is the largest budget that keeps the demo
-        within its 10 minutes (larger ones train a better FCN).
+        ``"auto"`` trains on a budget of 60,000 images seen:
+        ``ceil(60000 / n_samples)`` epochs (60 for 1,000 images, 6 for
+        10,000), about 4 minutes on 2 CPU cores in bfloat16 (twice that in
+        float32) whatever the data size: at a fixed budget distinct images
+        beat repeated epochs on validation, and 60,000 is the largest budget
+        that keeps the demo within its 10 minutes (larger ones train a
+        better FCN).
     solver : {"adam", "sgd"}, default="adam"
         ``"sgd"`` is the paper's recipe (SGD with momentum; gradients clipped
         to norm 1, without which lr=0.01 diverges on this loss). It needs far
@@ -839,7 +840,7 @@ def heatmap_peaks(heatmaps, n_peaks, *, radius, stride=4, offset=1.5):
 
 
 # images seen in training when n_epochs="auto" (the epochs follow the data size)
-_AUTO_BUDGET = 30_000
+_AUTO_BUDGET = 60_000
 
 
 def _n_epochs(n_epochs, n_samples):
