@@ -46,11 +46,12 @@ class DemoConfig:
 
 
 DEFAULT = DemoConfig(n_train=10000, n_test=200)
-"""The full demo: ``StructPose`` with its defaults (under 10 minutes on 2 CPU cores).
+"""The full demo: ``StructPose`` with its defaults (under 10 minutes on 2 CPU cores
+with native bfloat16; ``benchmarks/RESULTS.md`` has the timings).
 
 10,000 training images: at the FCN's default budget (``n_epochs="auto"``, 60,000
-images seen) distinct images beat repeated ones on validation, and rendering
-them costs about 1.5 minutes (``benchmarks/RESULTS.md``).
+images seen) distinct images beat repeated ones on validation; 20,000 did no better
+than 10,000 at the earlier budget of 20,000, for twice the rendering time and memory.
 """
 
 QUICK = DemoConfig(n_train=80, n_test=20, params=(

@@ -197,10 +197,10 @@ class PartProposer(TransformerMixin, BaseEstimator):
         Passes over the training split (the length of the cosine decay).
         ``"auto"`` trains on a budget of 60,000 images seen:
         ``ceil(60000 / n_samples)`` epochs (60 for 1,000 images, 6 for
-        10,000), about 4 minutes on 2 CPU cores in bfloat16 (twice that in
-        float32) whatever the data size: at a fixed budget distinct images
-        beat repeated epochs on validation, and 60,000 is the largest budget
-        that keeps the demo within its 10 minutes (larger ones train a
+        10,000), so the training time does not grow with the data size: at
+        a fixed budget distinct images beat repeated epochs on validation,
+        and 60,000 is the largest budget that keeps the demo within its 10
+        minutes on 2 CPU cores with native bfloat16 (larger ones train a
         better FCN).
     solver : {"adam", "sgd"}, default="adam"
         ``"sgd"`` is the paper's recipe (SGD with momentum; gradients clipped
