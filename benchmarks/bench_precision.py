@@ -25,24 +25,25 @@ from structpose._torch import mixed_precision, resolve_precision
 from structpose.appearance import MatchNet
 from structpose.datasets import NpyDataset, make_depth_poses
 from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
-from structpose.proposals import HeatmapFCN, PartProposer, gaussian_heatmaps
+from structpose.proposals import HeatmapFCN, PartProposer
 
 PRECISIONS = {"float32": None, "bfloat16": torch.bfloat16}
 
 
 def fcn_step(dtype, generator):
-    """One Adam step of the default FCN on a batch of 20 images of 212 x 256."""
+    """One Adam step of the default FCN on a batch of 20 images of 212 x 256.
+
+    The loss is ``PartProposer``'s own (autocast included), so the step is the
+    one its ``fit`` takes, but for data loading and augmentation.
+    """
+    proposer = PartProposer()
     network = HeatmapFCN()
     optimizer = torch.optim.Adam(network.parameters(), 1e-3)
-    images = torch.rand(20, 1, 212, 256, generator=generator) * 3 + 1
-    targets = gaussian_heatmaps(torch.rand(20, 19, 2, generator=generator) * 200,
-                                network.heatmap_shape((212, 256)), stride=4, offset=1.5,
-                                sigma=4.0)
+    images = torch.rand(20, 212, 256, generator=generator) * 3 + 1
+    joints = torch.rand(20, 19, 2, generator=generator) * 200
 
     def step():
-        with mixed_precision(torch.device("cpu"), dtype):
-            maps = network(images)
-        loss = ((maps.float() - targets) ** 2).sum((-2, -1)).mean()
+        loss = proposer._loss(network, images, joints, dtype)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

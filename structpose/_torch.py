@@ -36,8 +36,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from .utils.launch import torchrun_rank
 from .utils.validation import check_choice
 
-__all__ = ["resolve_device", "PRECISIONS", "resolve_precision", "mixed_precision", "seeded", "cpu_state", "to_device", "fold_batch_norm",
-           "read_batches", "Replicas"]
+__all__ = ["resolve_device", "PRECISIONS", "resolve_precision", "mixed_precision", "seeded",
+           "cpu_state", "to_device", "fold_batch_norm", "read_batches", "Replicas"]
 
 
 def resolve_device(device):

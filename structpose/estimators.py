@@ -599,7 +599,7 @@ class StructPose(BaseEstimator):
         structured stage warm-started. Stops earlier when the total objective
         decreases by less than ``joint_tol`` of its value. One round: with
         the default networks it raised both validation sets and lowered
-        their gross errors, for about a minute of fit on 2 cores
+        their gross errors, for about the cost of one more structured fit
         (``benchmarks/RESULTS.md``); 0: the cascade only. Needs ``n_rounds=1``.
     joint_weight : float, default=1.0
         ``lambda`` of joint training.

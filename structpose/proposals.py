@@ -275,8 +275,9 @@ class PartProposer(TransformerMixin, BaseEstimator):
         Arithmetic of training (:func:`~structpose._torch.resolve_precision`):
         ``"auto"`` trains in bfloat16 mixed precision where the device
         computes it natively (AMX or AVX-512 BF16 CPUs, CUDA GPUs with
-        bfloat16) and in float32 elsewhere; mixed precision about halves the
-        training time at the same accuracy. Inference is float32 either way.
+        bfloat16) and in float32 elsewhere: where it is native, mixed
+        precision trains about twice as fast at the same accuracy, and
+        emulated it is far slower. Inference is float32 either way.
     random_state : int, RandomState instance or None, default=None
         Seeds the split, initialisation, shuffling and augmentation; fits on
         CPU are reproducible for a fixed value and precision.
