@@ -31,7 +31,7 @@ import numpy as np
 from structpose import StructPose
 from structpose.datasets import make_depth_poses
 from structpose.demo import DEFAULT, cached_depth_poses
-from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
+from structpose.metrics import PAPER_THRESHOLDS, gross_errors, pdj_curve
 
 # (difficulty, seed) of each pair of test sets
 TEST_SETS = (("normal", 777), ("hard", 778))
@@ -39,7 +39,7 @@ TEST_SETS = (("normal", 777), ("hard", 778))
 
 def _row(y_true, y_pred):
     _, pdj = pdj_curve(y_true, y_pred, PAPER_THRESHOLDS)
-    gross = float(np.mean(normalised_errors(y_true, y_pred) > 0.2))
+    gross = float(np.mean(gross_errors(y_true, y_pred)))
     return 100 * pdj, 100 * gross
 
 

@@ -43,7 +43,7 @@ from structpose.datasets.base import training_subset
 from structpose.demo import cached_depth_poses
 from structpose.estimators import PictorialStructureSVM, StructPose
 from structpose.joint import joint_round
-from structpose.metrics import (PAPER_THRESHOLDS, left_right_swaps, normalised_errors,
+from structpose.metrics import (PAPER_THRESHOLDS, gross_errors, left_right_swaps,
                                 pdj_curve)
 from structpose.proposals import PartProposer
 from structpose.skeleton import K2HGD
@@ -161,7 +161,7 @@ def _validation(proposer, appearance, structure, X_val, y_val, proposals=None):
 def _scores(y_val, pred):
     """PDJ, its average, the gross errors and the left/right swaps among them, as printed."""
     _, pdj = pdj_curve(y_val, pred, PAPER_THRESHOLDS)
-    gross = np.mean(normalised_errors(y_val, pred) > 0.2)
+    gross = np.mean(gross_errors(y_val, pred))
     swaps = np.mean(left_right_swaps(y_val, pred))
     return (f"{' / '.join(f'{100 * p:.1f}' for p in pdj)} ({100 * pdj.mean():.2f}), "
             f"gross {100 * gross:.1f} % (left/right swaps {100 * swaps:.1f} %)")

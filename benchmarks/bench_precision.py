@@ -24,7 +24,7 @@ import torch
 from structpose._torch import mixed_precision, resolve_precision
 from structpose.appearance import MatchNet
 from structpose.datasets import NpyDataset, make_depth_poses
-from structpose.metrics import PAPER_THRESHOLDS, normalised_errors, pdj_curve
+from structpose.metrics import PAPER_THRESHOLDS, gross_errors, pdj_curve
 from structpose.proposals import HeatmapFCN, PartProposer
 
 PRECISIONS = {"float32": None, "bfloat16": torch.bfloat16}
@@ -93,7 +93,7 @@ def validation_accuracy(folder, epochs):
         seconds = time.perf_counter() - start
         pred = proposer.predict(X_val)
         _, pdj = pdj_curve(y_val, pred, PAPER_THRESHOLDS)
-        gross = np.mean(normalised_errors(y_val, pred) > 0.2)
+        gross = np.mean(gross_errors(y_val, pred))
         print(f"{name:>9}  {len(data)} images x {epochs} epochs: fit {seconds:.0f} s, validation "
               f"FCN arg-max {' / '.join(f'{100 * p:.1f}' for p in pdj)} "
               f"({100 * pdj.mean():.2f}), gross {100 * gross:.1f} %", flush=True)

@@ -34,7 +34,7 @@ from sklearn.exceptions import ConvergenceWarning
 
 from structpose import PartProposer, StructPose
 from structpose.datasets import NpyDataset, make_depth_poses, render_dataset
-from structpose.metrics import (PAPER_THRESHOLDS, left_right_swaps, normalised_errors,
+from structpose.metrics import (PAPER_THRESHOLDS, gross_errors, left_right_swaps,
                                 pdj_curve)
 
 
@@ -87,7 +87,7 @@ def main():
         for row, estimator in rows.items():
             pred = estimator.predict(X_val)
             pdj = 100 * pdj_curve(y_val, pred, PAPER_THRESHOLDS)[1]
-            gross = 100 * np.mean(normalised_errors(y_val, pred) > 0.2)
+            gross = 100 * np.mean(gross_errors(y_val, pred))
             swaps = 100 * np.mean(left_right_swaps(y_val, pred))
             print(f"{f'{n} x {epochs}':>16s} {row:>5s} {pdj[0]:7.1f} {pdj[1]:6.1f} {pdj[2]:6.1f} "
                   f"{pdj[3]:6.1f} {pdj.mean():6.2f} {gross:5.1f}% {swaps:5.1f}% {seconds:6.0f}",

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .datasets import make_depth_poses
-from .metrics import (PAPER_THRESHOLDS, left_right_swaps, normalised_errors, pdj_curve,
+from .metrics import (PAPER_THRESHOLDS, gross_errors, left_right_swaps, pdj_curve,
                       pdj_score)
 from .skeleton import K2HGD
 
@@ -260,7 +260,7 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
         _, pdj = pdj_curve(y_test, pred, PAPER_THRESHOLDS)
         results["methods"][name] = {
             "pdj": pdj.tolist(), "average": float(pdj.mean()),
-            "gross_errors": float(np.mean(normalised_errors(y_test, pred) > 0.2)),
+            "gross_errors": float(np.mean(gross_errors(y_test, pred))),
             "left_right_swaps": float(np.mean(left_right_swaps(y_test, pred))),
             "per_joint_pdj@0.10": pdj_score(y_test, pred, threshold=0.1, per_joint=True).tolist()}
     timing = {

@@ -22,10 +22,15 @@ from .utils.validation import check_consistent_samples, check_joints, check_posi
 
 __all__ = ["PAPER_THRESHOLDS", "pdj_score", "pdj_curve", "average_pdj_score", "normalised_errors",
            "mean_joint_error", "map_at_distance", "make_pdj_scorer", "pdj_scorer",
-           "average_pdj_scorer", "neg_mean_joint_error_scorer", "left_right_swaps"]
+           "average_pdj_scorer", "neg_mean_joint_error_scorer", "gross_errors",
+           "left_right_swaps", "GROSS_ERROR_THRESHOLD"]
 
 PAPER_THRESHOLDS = (0.05, 0.10, 0.15, 0.20)
 """The PDJ thresholds of the paper's Table 1."""
+
+GROSS_ERROR_THRESHOLD = 0.2
+"""Torso diameters beyond which a joint is a *gross error*: it fails every PDJ
+threshold of the paper's Table 1."""
 
 
 def _check_pair(y_true, y_pred, skeleton, n_dims=(2, 3)):
@@ -275,14 +280,37 @@ def normalised_errors(y_true, y_pred, *, skeleton=K2HGD, torso=None):
     Returns
     -------
     errors : ndarray of shape (n_samples, n_joints)
-        ``||(u, v)_pred - (u, v)_true|| / torso_diameter(y_true)``; a joint
-        with an error above 0.2 is a *gross error* (it fails every PDJ
-        threshold of the paper).
+        ``||(u, v)_pred - (u, v)_true|| / torso_diameter(y_true)``.
     """
     return _normalised_errors(y_true, y_pred, skeleton, torso)
 
 
-def left_right_swaps(y_true, y_pred, *, threshold=0.2, skeleton=K2HGD, torso=None):
+def gross_errors(y_true, y_pred, *, threshold=GROSS_ERROR_THRESHOLD, skeleton=K2HGD,
+                 torso=None):
+    """Joints further than ``threshold`` torso diameters from the truth.
+
+    Parameters
+    ----------
+    y_true, y_pred : array-like of shape (n_samples, n_joints, 2 or 3)
+        ``(u, v[, depth])``; pixels.
+    threshold : float, default=GROSS_ERROR_THRESHOLD
+        In torso diameters (of ``y_true``). 0.2, the largest PDJ threshold of
+        the paper: a gross error fails all four.
+    skeleton : Skeleton, default=K2HGD
+    torso : see :func:`pdj_curve`
+
+    Returns
+    -------
+    gross : bool ndarray of shape (n_samples, n_joints)
+        Its mean is the gross-error rate; ``1 - pdj_score(..., threshold=t)``
+        equals ``gross_errors(..., threshold=t).mean()``.
+    """
+    check_positive(threshold, "threshold", allow_zero=True)
+    return _normalised_errors(y_true, y_pred, skeleton, torso) > threshold
+
+
+def left_right_swaps(y_true, y_pred, *, threshold=GROSS_ERROR_THRESHOLD, skeleton=K2HGD,
+                     torso=None):
     """Joints placed on their mirror partner: the left/right confusions among the errors.
 
     A joint is *swapped* when its error exceeds ``threshold`` torso diameters
@@ -295,9 +323,9 @@ def left_right_swaps(y_true, y_pred, *, threshold=0.2, skeleton=K2HGD, torso=Non
     ----------
     y_true, y_pred : array-like of shape (n_samples, n_joints, 2 or 3)
         ``(u, v[, depth])``; pixels.
-    threshold : float, default=0.2
-        In torso diameters (of ``y_true``). 0.2, the largest PDJ threshold of
-        the paper, makes the swaps a subset of the gross errors.
+    threshold : float, default=GROSS_ERROR_THRESHOLD
+        In torso diameters (of ``y_true``). The gross-error threshold makes
+        the swaps a subset of :func:`gross_errors`.
     skeleton : Skeleton, default=K2HGD
     torso : see :func:`pdj_curve`
 

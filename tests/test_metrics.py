@@ -4,7 +4,7 @@ from sklearn.base import BaseEstimator
 from sklearn.model_selection import GridSearchCV
 
 from structpose.camera import DepthCamera
-from structpose.metrics import (average_pdj_score, left_right_swaps, make_pdj_scorer,
+from structpose.metrics import (average_pdj_score, gross_errors, left_right_swaps, make_pdj_scorer,
                                 map_at_distance, mean_joint_error, normalised_errors, pdj_curve,
                                 pdj_score, pdj_scorer)
 from structpose.skeleton import K2HGD
@@ -160,6 +160,27 @@ def test_normalised_errors_are_pixel_errors_over_the_torso_diameter_and_give_pdj
                 / K2HGD.torso_diameter(y_true[..., :2])[:, None])
     np.testing.assert_allclose(errors, expected, rtol=1e-12)
     assert pdj_score(y_true, y_pred, threshold=0.1) == pytest.approx(np.mean(errors <= 0.1))
+
+
+def test_gross_errors_are_the_joints_beyond_the_threshold_and_complement_pdj():
+    y_true = _pose()[None].repeat(3, axis=0)      # torso diameter 100 px
+    y_pred = y_true.copy()
+    y_pred[0, 3, 0] += 20                          # exactly 0.2: not gross
+    y_pred[1, 5, 1] += 21                          # 0.21: gross
+    y_pred[2, 7, :2] += [30, 40]                   # 0.5: gross
+    y_pred[2, 8, 0] += 12                          # 0.12: gross at 0.1 only
+    gross = gross_errors(y_true, y_pred)
+    assert gross.dtype == bool and gross.shape == (3, K2HGD.n_joints)
+    np.testing.assert_array_equal(np.argwhere(gross), [[1, 5], [2, 7]])
+    np.testing.assert_array_equal(np.argwhere(gross_errors(y_true, y_pred, threshold=0.1)),
+                                  [[0, 3], [1, 5], [2, 7], [2, 8]])
+    rng = np.random.default_rng(4)
+    noisy = y_true + rng.normal(scale=15.0, size=y_true.shape)
+    for t in (0.05, 0.1, 0.2):
+        assert gross_errors(y_true, noisy, threshold=t).mean() == pytest.approx(
+            1 - pdj_score(y_true, noisy, threshold=t))
+    with pytest.raises(ValueError, match="threshold"):
+        gross_errors(y_true, y_pred, threshold=-0.1)
 
 
 def test_left_right_swaps_are_gross_errors_on_the_mirror_partner():
