@@ -46,10 +46,10 @@ class DemoConfig:
 
 
 DEFAULT = DemoConfig(n_train=10000, n_test=200)
-"""The full demo: ``StructPose`` with its defaults (under 10 minutes on 2 CPU cores
-with native bfloat16; ``benchmarks/RESULTS.md`` has the timings).
+"""The full demo: ``StructPose`` with its defaults (``benchmarks/RESULTS.md`` has its
+timings on two CPUs).
 
-10,000 training images: at the FCN's default budget (``n_epochs="auto"``, 60,000
+10,000 training images: at the FCN's default budget (``n_epochs="auto"``, 90,000
 images seen) distinct images beat repeated ones on validation; 20,000 did no better
 than 10,000 at the earlier budget of 20,000, for twice the rendering time and memory.
 """

@@ -195,13 +195,13 @@ class PartProposer(TransformerMixin, BaseEstimator):
         Defines the parts (one heat map each) and the flip pairs.
     n_epochs : int or "auto", default="auto"
         Passes over the training split (the length of the cosine decay).
-        ``"auto"`` trains on a budget of 60,000 images seen:
-        ``ceil(60000 / n_samples)`` epochs (60 for 1,000 images, 6 for
+        ``"auto"`` trains on a budget of 90,000 images seen:
+        ``ceil(90000 / n_samples)`` epochs (90 for 1,000 images, 9 for
         10,000), so the training time does not grow with the data size: at
         a fixed budget distinct images beat repeated epochs on validation,
-        and 60,000 is the largest budget that keeps the demo within its 10
-        minutes on 2 CPU cores with native bfloat16 (larger ones train a
-        better FCN).
+        and the FCN still gains at 90,000 (the largest budget measured; each
+        further 30,000 images costs the demo about two minutes on 2 CPU
+        cores with native bfloat16).
     solver : {"adam", "sgd"}, default="adam"
         ``"sgd"`` is the paper's recipe (SGD with momentum; gradients clipped
         to norm 1, without which lr=0.01 diverges on this loss). It needs far
@@ -841,7 +841,7 @@ def heatmap_peaks(heatmaps, n_peaks, *, radius, stride=4, offset=1.5):
 
 
 # images seen in training when n_epochs="auto" (the epochs follow the data size)
-_AUTO_BUDGET = 60_000
+_AUTO_BUDGET = 90_000
 
 
 def _n_epochs(n_epochs, n_samples):

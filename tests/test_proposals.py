@@ -15,8 +15,8 @@ from sklearn.utils import _safe_indexing
 
 from structpose._torch import fold_batch_norm
 from structpose.candidates import Proposals, check_proposals, read_depth, subgrid_offsets
-from structpose.proposals import (HeatmapFCN, PartProposer, augment, gaussian_heatmaps,
-                                  heatmap_peaks, mirror_heatmaps)
+from structpose.proposals import (HeatmapFCN, PartProposer, _n_epochs, augment,
+                                  gaussian_heatmaps, heatmap_peaks, mirror_heatmaps)
 from structpose.skeleton import K2HGD
 
 SHAPE = (40, 48)
@@ -313,6 +313,12 @@ def test_subpixel_peaks_recover_gaussian_centres(fitted):
     maps = gaussian_heatmaps(joints, (10, 12), stride=4, offset=1.5, sigma=5.0).numpy()
     peaks = fitted._peaks(maps)
     assert np.abs(peaks - joints.numpy()).max() < 0.6
+
+
+def test_auto_epochs_see_the_budget_of_images_whatever_the_data_size():
+    assert [_n_epochs("auto", n) for n in (1, 1000, 10000, 60000, 89999, 90000, 200000)] == \
+        [90000, 90, 9, 2, 2, 1, 1]
+    assert _n_epochs(3, 10000) == 3
 
 
 @pytest.mark.parametrize("solver, lr", [("adam", None), ("sgd", 0.05)])
