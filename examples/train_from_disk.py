@@ -8,7 +8,10 @@ whatever the number of images (``benchmarks/bench_memory.py`` measures it);
 only the time grows. The same code reads the released datasets lazily: pass
 ``K2HPDDataset(root, depth_scale=...)`` or ``ITOPDataset(prefix)`` instead.
 
-Run: python examples/train_from_disk.py [N]   (N=2000 by default: about 10 minutes on 2 cores)
+Run: python examples/train_from_disk.py [N]   (N=2000 by default)
+
+The FCN's default budget is a number of images seen, not of epochs, so the
+training takes about as long as the demo's whatever N.
 """
 
 import sys
