@@ -154,15 +154,14 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     """Train ``StructPose`` on synthetic data and evaluate it on a hard test set.
 
     Table 1's "Full model" row is ``StructPose.predict`` of one fitted
-    estimator, every default included (its round of joint training too).
-    "Full, cascade" is the same estimator with ``joint_rounds=0``: the
-    stages as the cascade trained them, before joint training (all loaded
-    from a cache of the first fit). The ablation rows reuse the cascade's
-    stages, trained on their own losses: the FCN's arg-max
-    (``proposer_.predict``), and clones of its structured stage refitted on
-    the same appearance features without pairwise terms ("FCN+MatchNet")
-    and on the heat feature alone, one type per part, for dense inference
-    ("Dense PS").
+    estimator, every default included. The ablation rows reuse its fitted
+    stages: the FCN's arg-max (``proposer_.predict``), and clones of its
+    structured stage refitted on the same appearance features without
+    pairwise terms ("FCN+MatchNet") and on the heat feature alone, one type
+    per part, for dense inference ("Dense PS"). "Full, joint" is the same
+    estimator with one round of the paper's joint training
+    (``joint_rounds=1``; its cascade's stages come from a cache of the first
+    fit, so only the joint round is trained again).
 
     Parameters
     ----------
@@ -197,7 +196,7 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     say = print if verbose else (lambda *a, **k: None)
-    # the cache lets the cascade row reuse the first fit's stages
+    # the cache lets the joint-training row reuse the first fit's stages
     cache = tempfile.TemporaryDirectory(prefix="structpose-demo-")
     model = StructPose(memory=cache.name, random_state=random_state, n_jobs=n_jobs,
                        verbose=verbose).set_params(**dict(config.params))
@@ -222,37 +221,36 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     say("      duality gap per CCCP round of the last structured fit: "
         + ", ".join(f"{100 * r['relative_gap']:.2f} %" for r in rounds))
 
-    say("[2/3] the cascade: clone(model).set_params(joint_rounds=0).fit(X, y), every stage "
-        "from the cache")
+    say("[2/3] joint training: clone(model).set_params(joint_rounds=1).fit(X, y), the "
+        "cascade's stages from the cache")
     start = time.perf_counter()
-    cascade = _noting_convergence(clone(model).set_params(joint_rounds=0).fit, X, y, say=say)
-    t_cascade = time.perf_counter() - start
+    joint = _noting_convergence(clone(model).set_params(joint_rounds=1).fit, X, y, say=say)
+    t_joint = time.perf_counter() - start
     cache.cleanup()
-    say("      ablations: the cascade's stages, structured stage refitted without pairwise "
-        "terms and on the heat feature alone")
-    subset = cascade.structure_subset_
-    train_features = cascade.appearance_.transform(cascade.proposer_.transform(X[subset]))
-    unary_only = _noting_convergence(clone(cascade.structure_).set_params(pairwise=False).fit,
+    say("      ablations: the same stages, structured stage refitted without pairwise terms "
+        "and on the heat feature alone")
+    subset = model.structure_subset_
+    train_features = model.appearance_.transform(model.proposer_.transform(X[subset]))
+    unary_only = _noting_convergence(clone(structure).set_params(pairwise=False).fit,
                                      train_features, y[subset], say=say)
     # dense inference scores the heat maps alone, with one type per part
     heat_only = _noting_convergence(
-        clone(cascade.structure_).set_params(unary_features=["heat"], n_types=1).fit,
+        clone(structure).set_params(unary_features=["heat"], n_types=1).fit,
         train_features, y[subset], say=say)
 
     say("[3/3] evaluating on the hard test set")
     n = len(X_test)
     full_pred, t_total = _timed(model.predict, X_test)
-    fcn_pred, t_fcn = _timed(cascade.proposer_.predict, X_test)
+    fcn_pred, t_fcn = _timed(model.proposer_.predict, X_test)
     test_proposals, t_prop = _timed(model.proposer_.transform, X_test)
     test_features, t_app = _timed(model.appearance_.transform, test_proposals)
     _, t_dp = _timed(structure.predict, test_features)
-    cascade_proposals = cascade.proposer_.transform(X_test)
-    unary_pred = unary_only.predict(cascade.appearance_.transform(cascade_proposals))
-    cascade_pred = cascade.predict(X_test)
-    dense_pred, t_dense = _timed(heat_only.predict_dense, cascade_proposals)
+    unary_pred = unary_only.predict(test_features)
+    joint_pred = joint.predict(X_test)
+    dense_pred, t_dense = _timed(heat_only.predict_dense, test_proposals)
 
-    predictions = {"FCN": fcn_pred, "FCN+MatchNet": unary_pred, "Full, cascade": cascade_pred,
-                   "Full model": full_pred, "Dense PS": dense_pred}
+    predictions = {"FCN": fcn_pred, "FCN+MatchNet": unary_pred, "Full model": full_pred,
+                   "Full, joint": joint_pred, "Dense PS": dense_pred}
     results = {"config": {"n_train": config.n_train, "n_test": config.n_test,
                           "random_state": random_state, "changed_parameters": dict(config.params)},
                "thresholds": list(PAPER_THRESHOLDS), "methods": {}}
@@ -273,9 +271,9 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     }
     results["seconds_per_image"] = timing
     results["training_seconds"] = {"StructPose.fit": t_fit,
-                                   "the cascade (stages from the cache)": t_cascade}
-    results["joint_training"] = {"joint_rounds": model.joint_rounds,
-                                 "joint_weight": model.joint_weight, "history": model.history_}
+                                   "joint training (the cascade from the cache)": t_joint}
+    results["joint_training"] = {"joint_rounds": joint.joint_rounds,
+                                 "joint_weight": joint.joint_weight, "history": joint.history_}
     results["structured_learner"] = {
         "learner": str(structure.learner), "C": structure.C,
         "n_training_images": int(structure.n_training_samples_),

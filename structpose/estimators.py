@@ -564,9 +564,9 @@ class StructPose(BaseEstimator):
     over the candidates). ``fit(X, y)`` follows the paper's Algorithm 1 on
     CPU or GPU: train the FCN, turn its heat maps into proposals, train the
     appearance network on them, learn the structured SVM on the appearance
-    features of ``structure.max_samples`` of the images, then (by default
-    one round) fine-tune both networks through the structured hinge and
-    refit the structured SVM (``joint_rounds``). The
+    features of ``structure.max_samples`` of the images, and then, with
+    ``joint_rounds``, fine-tune both networks through the structured hinge
+    and refit the structured SVM. The
     stages are cloned in ``fit`` and tuned with nested names, e.g.
     ``StructPose().set_params(structure__C=0.1, proposer__n_epochs=10)``.
 
@@ -591,16 +591,16 @@ class StructPose(BaseEstimator):
         be the proposer's.
     n_rounds : int, default=1
         Rounds of the cascade (see above).
-    joint_rounds : int, default=1
+    joint_rounds : int, default=0
         Rounds of inference-embedded joint training after the cascade (the
         paper's Algorithm 1, :func:`structpose.joint.joint_round`): each
         fine-tunes the FCN and the two-tower network on their own losses plus
         ``joint_weight`` times the structured hinge, then refits the
         structured stage warm-started. Stops earlier when the total objective
-        decreases by less than ``joint_tol`` of its value. One round: with
-        the default networks it raised both validation sets and lowered
-        their gross errors, for about the cost of one more structured fit
-        (``benchmarks/RESULTS.md``); 0: the cascade only. Needs ``n_rounds=1``.
+        decreases by less than ``joint_tol`` of its value. 0, the cascade
+        only: with the default FCN's budget a round lowered both validation
+        sets (it helped less trained networks; ``benchmarks/RESULTS.md``).
+        Needs ``n_rounds=1``.
     joint_weight : float, default=1.0
         ``lambda`` of joint training.
     joint_tol : float, default=1e-3
@@ -640,7 +640,7 @@ class StructPose(BaseEstimator):
     """
 
     def __init__(self, proposer=None, appearance=None, structure=None, *, n_rounds=1,
-                 joint_rounds=1, joint_weight=1.0, joint_tol=1e-3, memory=None, n_jobs=None,
+                 joint_rounds=0, joint_weight=1.0, joint_tol=1e-3, memory=None, n_jobs=None,
                  random_state=None, verbose=0):
         self.proposer = proposer
         self.appearance = appearance

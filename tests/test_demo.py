@@ -23,7 +23,7 @@ def test_demo_writes_a_report_whose_numbers_its_saved_model_reproduces(tmp_path,
     assert "Table 1" in text and "changed parameters: proposer__n_epochs=1" in text
 
     saved = json.loads((tmp_path / "report" / "results.json").read_text())
-    assert saved["methods"].keys() == {"FCN", "FCN+MatchNet", "Full, cascade", "Full model",
+    assert saved["methods"].keys() == {"FCN", "FCN+MatchNet", "Full model", "Full, joint",
                                        "Dense PS"}
     assert saved["config"]["n_train"] == 24 and saved["config"]["n_test"] == 6
     for row in saved["methods"].values():
