@@ -199,9 +199,9 @@ class PartProposer(TransformerMixin, BaseEstimator):
         ``ceil(90000 / n_samples)`` epochs (90 for 1,000 images, 9 for
         10,000), so the training time does not grow with the data size: at
         a fixed budget distinct images beat repeated epochs on validation,
-        and the FCN still gains at 90,000 (the largest budget measured; each
-        further 30,000 images costs the demo about two minutes on 2 CPU
-        cores with native bfloat16).
+        and the FCN still gained at 90,000, the largest budget measured
+        (``benchmarks/RESULTS.md``); larger ones would take the demo past
+        its 10 minutes even where bfloat16 is native.
     solver : {"adam", "sgd"}, default="adam"
         ``"sgd"`` is the paper's recipe (SGD with momentum; gradients clipped
         to norm 1, without which lr=0.01 diverges on this loss). It needs far
