@@ -15,7 +15,7 @@ set), all measured in the same run.
     python benchmarks/bench_pose_learners.py --peaks 1 2 3 2:13            # grids per part[:window]
     python benchmarks/bench_pose_learners.py --joint 3.0 2                 # joint training rounds
     python benchmarks/bench_pose_learners.py --subsets 100 300 1000        # structure__max_samples
-    python benchmarks/bench_pose_learners.py --appearance-subsets 300 1000 # appearance__max_samples
+    python benchmarks/bench_pose_learners.py --appearance-sweep "max_samples=300" "n_epochs=16"
 
 ``--validation-seed`` draws a second validation set (``--validation-seed 2027`` in
 ``RESULTS.md``). ``--memory DIR`` caches the trained networks between runs (``StructPose(memory=)``);
@@ -81,9 +81,10 @@ def main():
     parser.add_argument("--subsets", nargs="*", type=int, default=None,
                         help="structure__max_samples values to try (features of all the "
                              "training images; networks unchanged)")
-    parser.add_argument("--appearance-subsets", nargs="*", type=int, default=None,
-                        help="appearance__max_samples values to try (the appearance stage "
-                             "refitted on each, then the structured stage)")
+    parser.add_argument("--appearance-sweep", nargs="*", default=None,
+                        help="appearance parameters to try, e.g. 'max_samples=300' "
+                             "'n_epochs=16,n_pairs=32000' (the appearance stage refitted on "
+                             "each, then the structured stage; the FCN unchanged)")
     parser.add_argument("--memory", default=None, help="cache folder of the trained networks")
     parser.add_argument("--model", default=None,
                         help="a StructPose fitted on the first --n-train training images (e.g. "
@@ -126,8 +127,9 @@ def main():
 
     if args.subsets:
         return subsets(model, X, y, X_val, y_val, args.subsets)
-    if args.appearance_subsets:
-        return appearance_subsets(model, X, y, X_val, y_val, args.appearance_subsets)
+    if args.appearance_sweep:
+        return appearance_settings(model, X, y, X_val, y_val,
+                                   {spec: _parse(spec) for spec in args.appearance_sweep})
     if args.windows or args.peaks:
         settings = ({f"window {w:>3}": dict(window=w) for w in args.windows} if args.windows
                     else _peak_settings(args.peaks, model.proposer_.window))
@@ -215,20 +217,36 @@ def subsets(model, X, y, X_val, y_val, sizes):
               flush=True)
 
 
-def appearance_subsets(model, X, y, X_val, y_val, sizes):
-    """The full model's validation PDJ against the appearance stage's training subset size."""
+def appearance_settings(model, X, y, X_val, y_val, settings):
+    """The full model's validation PDJ per appearance setting (the FCN unchanged).
+
+    ``settings`` maps a printed label to ``PartAppearance`` parameters; the
+    appearance stage is refitted on each, then the structured stage on its
+    features. The appearance stage's own arg-max (each part's candidate of
+    highest ``match_sum``, its summed template match probability) is printed
+    too.
+    """
     proposals = model.proposer_.transform(X)
+    val_proposals = model.proposer_.transform(X_val)
     subset = model.structure_subset_
-    for size in sizes:
+    for label, params in settings.items():
         start = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            appearance = clone(model.appearance_).set_params(max_samples=size).fit(proposals, y)
+            appearance = clone(model.appearance_).set_params(**params).fit(proposals, y)
             structure = clone(model.structure_).fit(appearance.transform(proposals[subset]),
                                                     y[subset])
-        print(f"appearance__max_samples {size:>5}  {time.perf_counter() - start:6.1f} s  "
-              f"{_validation(model.proposer_, appearance, structure, X_val, y_val)}",
-              flush=True)
+        seconds = time.perf_counter() - start
+        val_features = appearance.transform(val_proposals)
+        print(f"appearance {label}  {seconds:6.1f} s  appearance arg-max "
+              f"{_scores(y_val, _appearance_argmax(val_features))}; full model "
+              f"{_scores(y_val, structure.predict(val_features))}", flush=True)
+
+
+def _appearance_argmax(proposals):
+    """Each part's candidate of highest summed match probability, ``(N, K, 2)`` pixels."""
+    best = proposals.features[..., proposals.feature_names.index("match_sum")].argmax(-1)
+    return np.take_along_axis(proposals.positions[..., :2], best[..., None, None], axis=2)[:, :, 0]
 
 
 def joint(model, X, y, X_val, y_val, features, weight, rounds, *, n_train):
