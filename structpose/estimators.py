@@ -26,7 +26,7 @@ from .camera import KINECT_V2_HALF, MODEL_UNIT, DepthCamera
 from .candidates import check_proposals, read_depth, subgrid_offsets
 from .datasets.base import (PREDICT_CHUNK, DepthDataset, as_dataset, image_chunks,
                             predict_labelled, training_subset)
-from .inference import dense_max_sum
+from .inference import dense_max_sum, mbr_candidates
 from .inference.tree import expanded_weights
 from .learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
                        SubgradientSSVM)
@@ -157,6 +157,18 @@ class PictorialStructureSVM(BaseEstimator):
         ``benchmarks/RESULTS.md``). None: all images.
     inference : {"auto", "matrix", "grid"}, default="auto"
         DP message method (see :func:`~structpose.inference.tree_max_sum`).
+    mbr_temperature : float or None, default=0.01
+        Per-part decoding: each part takes the candidate with the most
+        probability within ``mbr_radius`` under a softmax of its
+        max-marginals at this temperature (score units; the margin is scaled
+        to the task loss, at most 1), the minimum-Bayes-risk decision for a
+        per-joint hit (:func:`~structpose.inference.mbr_candidates`). PDJ
+        scores joints one by one, and the MAP candidate often sits on the rim
+        of a plateau of near-optimal max-marginals. None: the MAP
+        configuration.
+    mbr_radius : float, default=2.0
+        Hit radius of that decision, in grid steps (``spacing`` pixels; within
+        each candidate grid).
     refine : bool, default=True
         Refine each predicted joint between the candidate grid points: the
         vertex of the parabola through the chosen candidate's max-marginal
@@ -204,8 +216,8 @@ class PictorialStructureSVM(BaseEstimator):
                  loss_scale=0.1, loss_dims=2, latent_radius=0.05, pairwise=True, n_types=4,
                  unary_features=None, min_deformation=0.001, min_heat_weight=0.2,
                  max_cccp_iter=5, max_iter=None, tol=None, warm_start=False, max_samples=300,
-                 inference="auto", refine=True, camera=None, n_jobs=None, random_state=None,
-                 verbose=0):
+                 inference="auto", mbr_temperature=0.01, mbr_radius=2.0, refine=True,
+                 camera=None, n_jobs=None, random_state=None, verbose=0):
         self.skeleton = skeleton
         self.learner = learner
         self.C = C
@@ -225,6 +237,8 @@ class PictorialStructureSVM(BaseEstimator):
         self.warm_start = warm_start
         self.max_samples = max_samples
         self.inference = inference
+        self.mbr_temperature = mbr_temperature
+        self.mbr_radius = mbr_radius
         self.refine = refine
         self.camera = camera
         self.n_jobs = n_jobs
@@ -255,6 +269,9 @@ class PictorialStructureSVM(BaseEstimator):
                              f"n_types={self.n_types}")
         check_bool(self.warm_start, "warm_start")
         check_bool(self.refine, "refine")
+        if self.mbr_temperature is not None:
+            check_positive(self.mbr_temperature, "mbr_temperature")
+        check_positive(self.mbr_radius, "mbr_radius")
         if self.unary_features is not None:
             if isinstance(self.unary_features, str) or not all(
                     isinstance(f, str) for f in self.unary_features):
@@ -443,9 +460,29 @@ class PictorialStructureSVM(BaseEstimator):
         return proposals, self.model_.check_X(X)
 
     def predict_configurations(self, proposals):
-        """Best candidate index of every part, int ndarray of shape (n_samples, n_parts)."""
-        _, X = self._inference_inputs(proposals)
-        return self.model_.candidate_indices(X, self.model_.batch_inference(X, self.coef_))
+        """Candidate index every part is predicted on, int ndarray of shape (n_samples, n_parts).
+
+        The MAP configuration when ``mbr_temperature`` is None, else each
+        part's minimum-Bayes-risk candidate (see ``mbr_temperature``).
+        """
+        proposals, X = self._inference_inputs(proposals)
+        return self._decode(proposals, X)[0]
+
+    def _decode(self, proposals, X):
+        """Decoded candidate indices ``(n, K)`` and the max-marginals ``(n, K, n_candidates)``.
+
+        The max-marginals are None when neither the decoding nor ``refine``
+        needs them.
+        """
+        if self.mbr_temperature is None and not self.refine:
+            configs = self.model_.batch_inference(X, self.coef_)
+            return self.model_.candidate_indices(X, configs), None
+        configs, max_marginals = self.model_.batch_max_marginals(X, self.coef_)
+        if self.mbr_temperature is None:
+            return self.model_.candidate_indices(X, configs), max_marginals
+        configs = mbr_candidates(max_marginals, grid_shape=proposals.grid_shape,
+                                 temperature=self.mbr_temperature, radius=self.mbr_radius)
+        return configs, max_marginals
 
     def predict(self, proposals):
         """Joint positions.
@@ -457,16 +494,13 @@ class PictorialStructureSVM(BaseEstimator):
         Returns
         -------
         joints : ndarray of shape (n_samples, n_parts, 3)
-            ``(u, v, depth)``: the chosen candidates' pixels (moved between
-            grid points when ``refine``), and their surface depth plus
-            ``depth_offset_`` (metres).
+            ``(u, v, depth)``: the pixels of the candidates of
+            :meth:`predict_configurations` (moved between grid points when
+            ``refine``), and their surface depth plus ``depth_offset_``
+            (metres).
         """
         proposals, X = self._inference_inputs(proposals)
-        if self.refine:
-            configs, max_marginals = self.model_.batch_max_marginals(X, self.coef_)
-        else:
-            configs = self.model_.batch_inference(X, self.coef_)
-        configs = self.model_.candidate_indices(X, configs)
+        configs, max_marginals = self._decode(proposals, X)
         chosen = np.take_along_axis(proposals.positions, configs[..., None, None], axis=2)[:, :, 0]
         if self.refine:
             window, cells = proposals.window, proposals.window ** 2
@@ -542,8 +576,10 @@ class PictorialStructureSVM(BaseEstimator):
         return joints
 
     def __setstate__(self, state):
-        # Pickled before mixture types existed: one type, as it was fitted.
+        # Pickled before mixture types or per-part decoding existed: predict as it did then.
         state.setdefault("n_types", 1)
+        state.setdefault("mbr_temperature", None)
+        state.setdefault("mbr_radius", 2.0)
         if "coef_" in state:
             state.setdefault("cooccurrence_", None)
             state.setdefault("type_offsets_", None)

@@ -12,6 +12,7 @@ from sklearn.model_selection import GridSearchCV
 from structpose.datasets import make_depth_poses
 from structpose.camera import MODEL_UNIT
 from structpose.estimators import PictorialStructureSVM
+from structpose.inference import mbr_candidates
 from structpose.metrics import average_pdj_score, make_pdj_scorer, pdj_score
 from structpose.models import PictorialStructure
 from structpose.candidates import Proposals, read_depth, subgrid_offsets
@@ -81,12 +82,41 @@ def test_pairwise_terms_fix_the_confused_parts(data, fitted):
 def test_unary_only_model_takes_each_parts_best_unary(data):
     (P, y), (P_test, _) = data
     model = PictorialStructureSVM(pairwise=False, learner="frank_wolfe", max_iter=20,
-                                  max_cccp_iter=1).fit(P, y)
+                                  max_cccp_iter=1, mbr_temperature=None).fit(P, y)
     assert model.coef_.shape == (K2HGD.n_joints,)
     np.testing.assert_array_equal(model.deformation_, 0)
     configs = model.predict_configurations(P_test)
     unary = P_test.heat * model.unary_coef_[None, :, 0, None]
     np.testing.assert_array_equal(configs, np.argmax(unary, axis=2))
+    # per-part decoding: without pairwise terms a part's max-marginals are its
+    # unary scores plus a constant, to which the softmax is blind
+    model.set_params(mbr_temperature=0.05, mbr_radius=1.5)
+    np.testing.assert_array_equal(
+        model.predict_configurations(P_test),
+        mbr_candidates(unary, grid_shape=P_test.grid_shape, temperature=0.05, radius=1.5))
+
+
+def test_per_part_decoding_against_the_map(data, fitted):
+    (_, _), (P_test, y_test) = data
+    map_model = copy.copy(fitted).set_params(mbr_temperature=None)
+    configs = map_model.predict_configurations(P_test)
+    # a cold softmax keeps the MAP
+    cold = copy.copy(fitted).set_params(mbr_temperature=1e-9)
+    np.testing.assert_array_equal(cold.predict_configurations(P_test), configs)
+    np.testing.assert_allclose(cold.predict(P_test), map_model.predict(P_test))
+    # the default decision moves joints off the MAP, and predict follows it
+    moved = fitted.predict_configurations(P_test)
+    assert np.mean(moved != configs) > 0.1
+    unrefined = copy.copy(fitted).set_params(refine=False).predict(P_test)
+    np.testing.assert_array_equal(
+        unrefined[..., :2], np.take_along_axis(P_test.positions[..., :2], moved[..., None, None],
+                                               axis=2)[:, :, 0])
+    # pickled before the decoding existed: predicts as it did then, the MAP
+    state = fitted.__getstate__()
+    del state["mbr_temperature"], state["mbr_radius"]
+    old = PictorialStructureSVM.__new__(PictorialStructureSVM)
+    old.__setstate__(state)
+    np.testing.assert_array_equal(old.predict_configurations(P_test), configs)
 
 
 def test_learned_attributes(data, fitted):
@@ -221,6 +251,10 @@ def test_bad_input(data, fitted):
         PictorialStructureSVM(min_heat_weight=-0.1).fit(P, y)
     with pytest.raises(TypeError, match="refine must be True or False"):
         PictorialStructureSVM(refine="yes").fit(P, y)
+    with pytest.raises(ValueError, match="mbr_temperature must be > 0"):
+        PictorialStructureSVM(mbr_temperature=0).fit(P, y)
+    with pytest.raises(ValueError, match="mbr_radius must be > 0"):
+        PictorialStructureSVM(mbr_radius=-1.0).fit(P, y)
     two = P.with_features(np.stack([P.heat, P.heat ** 2], axis=-1), ["heat", "heat2"])
     model = PictorialStructureSVM(learner="frank_wolfe", max_iter=2, max_cccp_iter=1)
     with pytest.warns(Warning):

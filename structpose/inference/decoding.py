@@ -1,0 +1,97 @@
+"""Per-part decoding from max-marginals: minimum Bayes risk for a per-joint hit.
+
+The MAP configuration is the best *joint* answer; PDJ scores every joint on
+its own, with a hit when the prediction lies within a radius of the truth.
+Near the optimum the max-marginals of a part are often flat over several
+neighbouring candidates (the MAP's candidate wins by a tiny margin, or by the
+tie rule), and the MAP candidate can sit on the rim of that plateau. Treating
+the max-marginals as a Gibbs distribution per part,
+
+    p_k(i) = exp((m_k(i) - max_j m_k(j)) / T) / Z_k,
+
+the candidate that maximises the expected number of hits within ``radius`` is
+
+    argmax_i  sum_{j in N(i)} p_k(j),
+
+over the available candidates (finite max-marginal): the minimum-Bayes-risk
+decision for the 0/1 loss "off by more than ``radius``". The candidates of a
+part lie on regular grids (one per heat-map peak, see
+:class:`~structpose.candidates.Proposals`) and the neighbourhood ``N(i)`` is
+the candidates of ``i``'s own grid within ``radius`` grid steps, so the sums
+are a small stencil over each grid. Ties go to the larger max-marginal, then
+to the lower index, so that as ``T -> 0`` the decision is each part's
+max-marginal arg-max: the MAP candidate when it is unique.
+"""
+
+import numpy as np
+
+from ._validation import _as_real, check_temperature
+
+__all__ = ["mbr_candidates"]
+
+
+def mbr_candidates(max_marginals, *, grid_shape, temperature, radius):
+    """Each part's candidate of highest expected hit count under its max-marginal softmax.
+
+    Parameters
+    ----------
+    max_marginals : ndarray of shape (B, K, n)
+        Best score of any configuration that puts part ``k`` on candidate
+        ``i`` (score units); ``-inf`` marks unavailable candidates, which get
+        probability 0 and are never chosen. Every part needs a finite entry.
+        The candidates are ``n / (h * w)`` row-major grids of ``grid_shape``,
+        one after the other.
+    grid_shape : (int, int)
+        ``(h, w)``, rows and columns of one grid.
+    temperature : float
+        ``T > 0`` of the softmax, in score units.
+    radius : float
+        Hit radius (``> 0``) in grid steps (Euclidean, within a grid).
+
+    Returns
+    -------
+    candidates : int ndarray of shape (B, K)
+        The decision of every part (module docstring; tie rule included).
+    """
+    T = check_temperature(temperature)
+    if isinstance(radius, bool) or not isinstance(radius, (int, float, np.number)) \
+            or not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be a finite number > 0, got {radius!r}")
+    m = _as_real(max_marginals, "max_marginals").astype(np.float64, copy=False)
+    if m.ndim != 3 or 0 in m.shape:
+        raise ValueError(f"max_marginals must have shape (B, K, n), got {m.shape}")
+    h, w = _check_grid_shape(grid_shape, m.shape[2])
+    if np.isnan(m).any() or np.isposinf(m).any():
+        raise ValueError("max_marginals must be finite or -inf")
+    best = m.max(axis=2, keepdims=True)
+    if not np.isfinite(best).all():
+        raise ValueError("every part needs a candidate with a finite max-marginal")
+    with np.errstate(under="ignore"):
+        p = np.exp((m - best) / T)
+    p /= p.sum(axis=2, keepdims=True)
+
+    B, K, n = m.shape
+    grids = p.reshape(B, K, -1, h, w)
+    reach = int(np.floor(radius))
+    padded = np.pad(grids, [(0, 0)] * 3 + [(reach, reach)] * 2)
+    gain = np.zeros_like(grids)
+    for di in range(-reach, reach + 1):
+        for dj in range(-reach, reach + 1):
+            if di * di + dj * dj <= radius * radius:
+                gain += padded[..., reach + di:reach + di + h, reach + dj:reach + dj + w]
+    gain = gain.reshape(B, K, n)
+    gain[np.isneginf(m)] = -np.inf
+    # lexsort's last key is the primary one, and the last of each sorted row wins
+    lower_index = np.broadcast_to(-np.arange(n), m.shape)
+    return np.lexsort((lower_index, m, gain), axis=-1)[..., -1]
+
+
+def _check_grid_shape(grid_shape, n):
+    try:
+        h, w = (int(s) for s in grid_shape)
+    except (TypeError, ValueError):
+        raise TypeError(f"grid_shape must be a pair of ints (h, w), got {grid_shape!r}") from None
+    if h < 1 or w < 1 or n % (h * w):
+        raise ValueError(f"grid_shape {grid_shape!r} does not divide the {n} candidates into "
+                         f"whole grids")
+    return h, w
