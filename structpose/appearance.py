@@ -288,7 +288,11 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         Pairs per SGD step.
     n_pairs : int, default=16000
         Pairs drawn per epoch.
-    iou_threshold : float, default=0.5
+    iou_threshold : float, default=0.7
+        With the default 10-pixel boxes, a positive is at most one pixel off
+        the rounded joint along one axis (0.5 also took candidates 3 pixels
+        off): positives that tight teach the ranking of the candidates next
+        to the joint, which is what the structured stage's PDJ@0.05 needs.
     hard_negative_fraction : float, default=0.5
         Share of the negatives drawn from the overlapping candidates (see above).
     width : int, default=16
@@ -330,7 +334,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
     """
 
     def __init__(self, n_templates=10, patch_size=32, *, n_epochs=8, lr=0.1, momentum=0.9,
-                 weight_decay=5e-4, batch_size=128, n_pairs=16000, iou_threshold=0.5,
+                 weight_decay=5e-4, batch_size=128, n_pairs=16000, iou_threshold=0.7,
                  hard_negative_fraction=0.5, width=16, max_samples=2000,
                  device="auto", precision="auto", random_state=None, verbose=0):
         self.n_templates = n_templates
