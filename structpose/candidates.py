@@ -355,7 +355,8 @@ def subgrid_offsets(grids, i, j):
     grids : ndarray of shape (R, h, w)
         Sampled scores (``-inf`` marks unavailable cells).
     i, j : int ndarray of shape (R,)
-        Row and column of the chosen (maximal) cell of each grid.
+        Row and column of the chosen cell of each grid (its maximum, or a cell on
+        a near-optimal plateau; the vertex is clipped to the cell either way).
 
     Returns
     -------
