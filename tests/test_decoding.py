@@ -82,8 +82,10 @@ def test_bad_input():
         mbr_candidates(m, **{**kwargs, "temperature": 0.0})
     with pytest.raises(TypeError, match="temperature must be a real number"):
         mbr_candidates(m, **{**kwargs, "temperature": "0.1"})
-    with pytest.raises(ValueError, match="radius must be a finite number > 0"):
+    with pytest.raises(ValueError, match="radius must be finite and > 0"):
         mbr_candidates(m, **{**kwargs, "radius": -1.0})
+    with pytest.raises(TypeError, match="radius must be a real number"):
+        mbr_candidates(m, **{**kwargs, "radius": "2"})
     with pytest.raises(ValueError, match=r"max_marginals must have shape \(B, K, n\)"):
         mbr_candidates(m[0], **kwargs)
     with pytest.raises(ValueError, match="does not divide the 24 candidates"):

@@ -97,7 +97,7 @@ def test_unary_only_model_takes_each_parts_best_unary(data):
 
 
 def test_per_part_decoding_against_the_map(data, fitted):
-    (_, _), (P_test, y_test) = data
+    _, (P_test, _) = data
     map_model = copy.copy(fitted).set_params(mbr_temperature=None)
     configs = map_model.predict_configurations(P_test)
     # a cold softmax keeps the MAP

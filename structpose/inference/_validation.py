@@ -7,7 +7,7 @@ import numpy as np
 from ..skeleton import Skeleton
 
 __all__ = ["check_skeleton", "check_tree_inputs", "check_mixture_inputs", "check_configs",
-           "check_scale", "check_temperature", "check_chunk_size"]
+           "check_scale", "check_positive_real", "check_temperature", "check_chunk_size"]
 
 
 def check_skeleton(skeleton):
@@ -240,10 +240,15 @@ def check_chunk_size(chunk_size):
         raise ValueError(f"chunk_size must be a positive int or None, got {chunk_size!r}")
 
 
+def check_positive_real(value, name):
+    """``value`` as a float: a finite real number > 0 (``name`` in the messages)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r}")
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return float(value)
+
+
 def check_temperature(temperature):
     """The temperature of a sum-product call as a float: a finite number > 0."""
-    if isinstance(temperature, bool) or not isinstance(temperature, numbers.Real):
-        raise TypeError(f"temperature must be a real number, got {temperature!r}")
-    if not (np.isfinite(temperature) and temperature > 0):
-        raise ValueError(f"temperature must be finite and > 0, got {temperature!r}")
-    return float(temperature)
+    return check_positive_real(temperature, "temperature")

@@ -25,7 +25,7 @@ max-marginal arg-max: the MAP candidate when it is unique.
 
 import numpy as np
 
-from ._validation import _as_real, check_temperature
+from ._validation import _as_real, check_positive_real, check_temperature
 
 __all__ = ["mbr_candidates"]
 
@@ -54,9 +54,7 @@ def mbr_candidates(max_marginals, *, grid_shape, temperature, radius):
         The decision of every part (module docstring; tie rule included).
     """
     T = check_temperature(temperature)
-    if isinstance(radius, bool) or not isinstance(radius, (int, float, np.number)) \
-            or not (np.isfinite(radius) and radius > 0):
-        raise ValueError(f"radius must be a finite number > 0, got {radius!r}")
+    radius = check_positive_real(radius, "radius")
     m = _as_real(max_marginals, "max_marginals").astype(np.float64, copy=False)
     if m.ndim != 3 or 0 in m.shape:
         raise ValueError(f"max_marginals must have shape (B, K, n), got {m.shape}")
