@@ -78,11 +78,11 @@ def test_a_cold_softmax_decodes_the_map_of_a_tree():
 def test_bad_input():
     m = _max_marginals(0)
     kwargs = dict(grid_shape=(3, 4), temperature=0.1, radius=1.0)
-    with pytest.raises(ValueError, match="temperature must be finite and > 0"):
+    with pytest.raises(ValueError, match="temperature must be > 0"):
         mbr_candidates(m, **{**kwargs, "temperature": 0.0})
     with pytest.raises(TypeError, match="temperature must be a real number"):
         mbr_candidates(m, **{**kwargs, "temperature": "0.1"})
-    with pytest.raises(ValueError, match="radius must be finite and > 0"):
+    with pytest.raises(ValueError, match="radius must be > 0"):
         mbr_candidates(m, **{**kwargs, "radius": -1.0})
     with pytest.raises(TypeError, match="radius must be a real number"):
         mbr_candidates(m, **{**kwargs, "radius": "2"})

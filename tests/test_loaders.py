@@ -427,7 +427,7 @@ def test_itop_millimetre_labels_with_metric_depth_are_refused(tmp_path):
 def test_itop_bad_depth_scale(itop):
     with pytest.raises(ValueError, match="depth_scale must be > 0"):
         load_itop(itop[0], depth_scale=-1.0)
-    with pytest.raises(TypeError, match="depth_scale must be a number"):
+    with pytest.raises(TypeError, match="depth_scale must be a real number"):
         load_itop(itop[0], depth_scale="0.001")
 
 

@@ -306,7 +306,7 @@ def test_cuda_inputs_get_cuda_outputs_and_gradients():
     (lambda u, p, w, y: crf_loss(u, p, w, SKELETON, y, loss="binarised_mse"), ValueError,
      r"loss must be None or one of \('hamming', 'distance'\)"),
     (lambda u, p, w, y: crf_loss(u, p, w, SKELETON, y, temperature=0), ValueError,
-     "temperature must be finite and > 0"),
+     "temperature must be > 0"),
     (lambda u, p, w, y: crf_loss(u, p, w, SKELETON, y, loss="distance",
                                  loss_positions=p[:1]), ValueError,
      r"loss_positions must have shape \(3, 4, 3, d\)"),

@@ -163,8 +163,8 @@ def test_float32_chunking_and_shared_inputs():
 
 
 @pytest.mark.parametrize("temperature, error, match", [
-    (0.0, ValueError, "temperature must be finite and > 0"),
-    (-1.0, ValueError, "temperature must be finite and > 0"),
+    (0.0, ValueError, "temperature must be > 0"),
+    (-1.0, ValueError, "temperature must be > 0"),
     (np.inf, ValueError, "temperature must be finite and > 0"),
     ("1", TypeError, "temperature must be a real number"),
     (True, TypeError, "temperature must be a real number"),

@@ -5,9 +5,10 @@ import numbers
 import numpy as np
 
 from ..skeleton import Skeleton
+from ..utils.validation import check_positive
 
 __all__ = ["check_skeleton", "check_tree_inputs", "check_mixture_inputs", "check_configs",
-           "check_scale", "check_positive_real", "check_temperature", "check_chunk_size"]
+           "check_scale", "check_temperature", "check_chunk_size"]
 
 
 def check_skeleton(skeleton):
@@ -235,20 +236,10 @@ def check_scale(scale, n_images, dtype=np.float64):
 
 def check_chunk_size(chunk_size):
     """Images per chunk of a DP pass: a positive int, or None (chosen from the sizes)."""
-    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size
-                                   or chunk_size < 1):
-        raise ValueError(f"chunk_size must be a positive int or None, got {chunk_size!r}")
-
-
-def check_positive_real(value, name):
-    """``value`` as a float: a finite real number > 0 (``name`` in the messages)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {value!r}")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return float(value)
+    if chunk_size is not None:
+        check_positive(chunk_size, "chunk_size", integer=True)
 
 
 def check_temperature(temperature):
     """The temperature of a sum-product call as a float: a finite number > 0."""
-    return check_positive_real(temperature, "temperature")
+    return float(check_positive(temperature, "temperature"))

@@ -25,7 +25,8 @@ max-marginal arg-max: the MAP candidate when it is unique.
 
 import numpy as np
 
-from ._validation import _as_real, check_positive_real, check_temperature
+from ..utils.validation import check_positive
+from ._validation import _as_real, check_temperature
 
 __all__ = ["mbr_candidates"]
 
@@ -54,7 +55,7 @@ def mbr_candidates(max_marginals, *, grid_shape, temperature, radius):
         The decision of every part (module docstring; tie rule included).
     """
     T = check_temperature(temperature)
-    radius = check_positive_real(radius, "radius")
+    radius = float(check_positive(radius, "radius"))
     m = _as_real(max_marginals, "max_marginals").astype(np.float64, copy=False)
     if m.ndim != 3 or 0 in m.shape:
         raise ValueError(f"max_marginals must have shape (B, K, n), got {m.shape}")

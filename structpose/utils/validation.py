@@ -219,13 +219,25 @@ def check_consistent_samples(**arrays):
 
 
 def check_positive(value, name, *, integer=False, allow_zero=False):
-    """Validate a positive (or non-negative) scalar parameter."""
+    """Validate a finite positive (or non-negative) scalar parameter; return it.
+
+    Raises
+    ------
+    TypeError
+        Unless ``value`` is a real number (an integer with ``integer``); a
+        bool is neither.
+    ValueError
+        If it is negative, zero (unless ``allow_zero``) or not finite.
+    """
     kind = numbers.Integral if integer else numbers.Real
     if isinstance(value, bool) or not isinstance(value, kind):
-        raise TypeError(f"{name} must be {'an integer' if integer else 'a number'}, "
+        raise TypeError(f"{name} must be {'an integer' if integer else 'a real number'}, "
                         f"got {value!r}")
-    if value < 0 or (value == 0 and not allow_zero) or not np.isfinite(value):
-        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    bound = ">= 0" if allow_zero else "> 0"
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ValueError(f"{name} must be {bound}, got {value!r}")
     return value
 
 
