@@ -268,10 +268,7 @@ class PictorialStructureSVM(BaseEstimator):
                              f"decomposable loss, 'distance' or 'hamming'); got "
                              f"n_types={self.n_types}")
         check_bool(self.warm_start, "warm_start")
-        check_bool(self.refine, "refine")
-        if self.mbr_temperature is not None:
-            check_positive(self.mbr_temperature, "mbr_temperature")
-        check_positive(self.mbr_radius, "mbr_radius")
+        self._check_decoding_params()
         if self.unary_features is not None:
             if isinstance(self.unary_features, str) or not all(
                     isinstance(f, str) for f in self.unary_features):
@@ -293,6 +290,14 @@ class PictorialStructureSVM(BaseEstimator):
         if self.camera is not None and not isinstance(self.camera, DepthCamera):
             raise TypeError(f"camera must be a DepthCamera, got {type(self.camera).__name__}")
         self._make_learner(PictorialStructure(self.skeleton))._check_params()
+
+    def _check_decoding_params(self):
+        """Validate the parameters that only prediction reads (also at predict: they may be set
+        on a fitted model)."""
+        check_bool(self.refine, "refine")
+        if self.mbr_temperature is not None:
+            check_positive(self.mbr_temperature, "mbr_temperature")
+        check_positive(self.mbr_radius, "mbr_radius")
 
     def check_image_shape(self, image_shape):
         """The camera in use, after checking that it describes ``(height, width)`` images.
@@ -474,6 +479,7 @@ class PictorialStructureSVM(BaseEstimator):
         The max-marginals are None when neither the decoding nor ``refine``
         needs them.
         """
+        self._check_decoding_params()
         if self.mbr_temperature is None and not self.refine:
             configs = self.model_.batch_inference(X, self.coef_)
             return self.model_.candidate_indices(X, configs), None

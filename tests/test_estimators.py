@@ -112,11 +112,28 @@ def test_per_part_decoding_against_the_map(data, fitted):
         unrefined[..., :2], np.take_along_axis(P_test.positions[..., :2], moved[..., None, None],
                                                axis=2)[:, :, 0])
     # pickled before the decoding existed: predicts as it did then, the MAP
-    state = fitted.__getstate__()
+    # a copy: __getstate__ returns the fixture's own __dict__
+    state = dict(fitted.__getstate__())
     del state["mbr_temperature"], state["mbr_radius"]
     old = PictorialStructureSVM.__new__(PictorialStructureSVM)
     old.__setstate__(state)
     np.testing.assert_array_equal(old.predict_configurations(P_test), configs)
+    assert fitted.mbr_temperature == 0.01
+
+
+@pytest.mark.parametrize("params, error, match", [
+    (dict(mbr_temperature=0.0), ValueError, "mbr_temperature must be > 0"),
+    (dict(mbr_radius=np.inf), ValueError, "mbr_radius must be finite and > 0"),
+    (dict(mbr_radius="2"), TypeError, "mbr_radius must be a real number"),
+    (dict(refine=1), TypeError, "refine must be True or False"),
+])
+def test_decoding_parameters_set_after_fit_are_checked_by_name(data, fitted, params, error, match):
+    _, (P_test, _) = data
+    model = copy.copy(fitted).set_params(**params)
+    for method in (model.predict, model.predict_configurations):
+        with pytest.raises(error, match=match):
+            method(P_test)
+    assert fitted.mbr_temperature == 0.01
 
 
 def test_learned_attributes(data, fitted):

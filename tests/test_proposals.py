@@ -623,13 +623,15 @@ def test_flip_test_is_validated_and_old_pickles_load_without_it(fitted, data):
         bad.predict(X)
     with pytest.raises(TypeError, match="flip_test must be True or False"):
         small_proposer(flip_test=1).fit(*data)
-    state = fitted.__getstate__()
+    # a copy: __getstate__ returns the fixture's own __dict__
+    state = dict(fitted.__getstate__())
     del state["flip_test"]  # as pickled before the parameter existed
     old = PartProposer.__new__(PartProposer)
     old.__setstate__(state)
     assert old.flip_test is False
     np.testing.assert_allclose(old.predict_heatmaps(X), copy.copy(old).predict_heatmaps(X))
     assert old.get_params()["flip_test"] is False
+    assert fitted.flip_test is True
 
 
 # -- multi-modal peaks ----------------------------------------------------------------
