@@ -102,9 +102,13 @@ class PictorialStructureSVM(BaseEstimator):
         released datasets label 2-D joints) or add depth (3). Candidates carry
         the depth of the surface they hit, so a 3-D loss also charges a
         correct pixel whose surface depth differs from the joint's.
-    latent_radius : float, default=0.05
+    latent_radius : float, default=0.02
         Radius around each true joint (metres, model frame, depth-offset
-        corrected) within which a candidate may stand for it.
+        corrected) within which a candidate may stand for it. Candidates are
+        about 3 cm apart at 3 m, so 0.02 admits the nearest and, for a joint
+        between two, its neighbour: wider radii let CCCP's imputations drift
+        from the truth, and 0.02 was best of 0 to 0.05 on two validation sets
+        (``benchmarks/RESULTS.md``).
     pairwise : bool, default=True
         ``False`` drops the deformation terms: each part then takes its best
         unary candidate (the paper's "FCN + MatchNet" ablation).
@@ -135,9 +139,8 @@ class PictorialStructureSVM(BaseEstimator):
         unary weights.
     max_cccp_iter : int, default=5
         Maximum CCCP rounds (imputation, then a convex solve); CCCP stops
-        earlier when the objective decreases by less than 0.1 %. With four
-        types its objective still falls slowly at round 5 (a
-        ``ConvergenceWarning``), but more rounds did not help on validation
+        earlier when the objective decreases by less than 0.1 % (the demo's
+        fit does after four); more rounds did not help on validation
         (``benchmarks/RESULTS.md``).
     max_iter : int, default=None
         Iteration limit of the inner learner per CCCP round; None keeps the
@@ -213,7 +216,7 @@ class PictorialStructureSVM(BaseEstimator):
     """
 
     def __init__(self, skeleton=K2HGD, *, learner="dual_cd", C=0.01, loss="distance", tau=0.2,
-                 loss_scale=0.1, loss_dims=2, latent_radius=0.05, pairwise=True, n_types=4,
+                 loss_scale=0.1, loss_dims=2, latent_radius=0.02, pairwise=True, n_types=4,
                  unary_features=None, min_deformation=0.001, min_heat_weight=0.2,
                  max_cccp_iter=5, max_iter=None, tol=None, warm_start=False, max_samples=300,
                  inference="auto", mbr_temperature=0.01, mbr_radius=2.0, refine=True,
