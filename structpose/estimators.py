@@ -295,8 +295,11 @@ class PictorialStructureSVM(BaseEstimator):
         self._make_learner(PictorialStructure(self.skeleton))._check_params()
 
     def _check_decoding_params(self):
-        """Validate the parameters that only prediction reads (also at predict: they may be set
-        on a fitted model)."""
+        """Validate the parameters that only prediction reads.
+
+        ``_decode`` calls it too: these are set on fitted models, e.g. to
+        switch the decoding, and must fail under their own names.
+        """
         check_bool(self.refine, "refine")
         if self.mbr_temperature is not None:
             check_positive(self.mbr_temperature, "mbr_temperature")
