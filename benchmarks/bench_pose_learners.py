@@ -146,12 +146,24 @@ def main():
         start = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            structure.fit(features, y[subset])
+            structure.fit(features, y[subset], _members(model, structure))
         seconds = time.perf_counter() - start
         rounds = "  ".join(f"{100 * r['relative_gap']:.2f} ({r['n_iter']})"
                            for r in structure.learner_.rounds_)
         print(f"{name:>32}  {seconds:6.1f}  {rounds:<40}  "
               f"{_scores(y_val, structure.predict(val_features))}", flush=True)
+
+
+def _members(model, structure=None):
+    """The fitted structured stage's member rows, for ``structure`` (default: its clone).
+
+    A refit on the features of ``model.structure_subset_`` then learns each
+    member from the same images. None (new draws among those images) for a
+    model saved before ensembles, or when ``structure`` has more members.
+    """
+    subsets = getattr(model.structure_, "subsets_", None)
+    n = (structure or model.structure_).n_estimators
+    return None if subsets is None or n > len(subsets) else subsets[:n]
 
 
 def _validation(proposer, appearance, structure, X_val, y_val, proposals=None):
@@ -183,7 +195,7 @@ def proposer_settings(model, X, y, X_val, y_val, settings):
         features = model.appearance_.transform(proposer.transform(X))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            structure = clone(model.structure_).fit(features, y)
+            structure = clone(model.structure_).fit(features, y, _members(model))
         seconds = time.perf_counter() - start
         proposals = proposer.transform(X_val)
         nearest = np.linalg.norm(proposals.positions[..., :2] - y_val[:, :, None, :2],
@@ -235,7 +247,7 @@ def appearance_settings(model, X, y, X_val, y_val, settings):
             warnings.simplefilter("ignore", ConvergenceWarning)
             appearance = clone(model.appearance_).set_params(**params).fit(proposals, y)
             structure = clone(model.structure_).fit(appearance.transform(proposals[subset]),
-                                                    y[subset])
+                                                    y[subset], _members(model))
         seconds = time.perf_counter() - start
         val_features = appearance.transform(val_proposals)
         print(f"appearance {label}  {seconds:6.1f} s  appearance arg-max "

@@ -322,8 +322,10 @@ def _run_train(args):
         shutil.rmtree(cache, ignore_errors=True)
     rounds = model.structure_.learner_.rounds_
     gaps = ", ".join(f"{100 * r['relative_gap']:.2f} %" for r in rounds)
-    print(f"trained on {len(data)} images (structured SVM on {len(model.structure_subset_)}; "
-          f"duality gap per CCCP round: {gaps}); model written to {args.out}")
+    members = len(model.structure_.estimators_)
+    print(f"trained on {len(data)} images (structured SVM: {members} member(s) on "
+          f"{len(model.structure_subset_)} of them; first member's duality gap per CCCP round: "
+          f"{gaps}); model written to {args.out}")
 
 
 def load_model(path):

@@ -157,8 +157,9 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
     estimator, every default included. The ablation rows reuse its fitted
     stages: the FCN's arg-max (``proposer_.predict``), and clones of its
     structured stage refitted on the same appearance features without
-    pairwise terms ("FCN+MatchNet") and on the heat feature alone, one type
-    per part, for dense inference ("Dense PS"). "Full, joint" is the same
+    pairwise terms ("FCN+MatchNet", on the same members' images) and on the
+    heat feature alone, one model of one type per part on the first member's
+    images, for dense inference ("Dense PS"). "Full, joint" is the same
     estimator with one round of the paper's joint training
     (``joint_rounds=1``; its cascade's stages come from a cache of the first
     fit, so only the joint round is trained again).
@@ -231,12 +232,13 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
         "and on the heat feature alone")
     subset = model.structure_subset_
     train_features = model.appearance_.transform(model.proposer_.transform(X[subset]))
+    # on each member's images, so that only the pairwise terms differ
     unary_only = _noting_convergence(clone(structure).set_params(pairwise=False).fit,
-                                     train_features, y[subset], say=say)
-    # dense inference scores the heat maps alone, with one type per part
+                                     train_features, y[subset], structure.subsets_, say=say)
+    # dense inference scores the heat maps alone, with one model of one type per part
     heat_only = _noting_convergence(
-        clone(structure).set_params(unary_features=["heat"], n_types=1).fit,
-        train_features, y[subset], say=say)
+        clone(structure).set_params(unary_features=["heat"], n_types=1, n_estimators=1).fit,
+        train_features, y[subset], structure.subsets_[:1], say=say)
 
     say("[3/3] evaluating on the hard test set")
     n = len(X_test)
@@ -276,7 +278,8 @@ def run_demo(out_dir="structpose_report", *, quick=False, cache_dir=None, random
                                  "joint_weight": joint.joint_weight, "history": joint.history_}
     results["structured_learner"] = {
         "learner": str(structure.learner), "C": structure.C,
-        "n_training_images": int(structure.n_training_samples_),
+        "n_members": len(structure.estimators_),
+        "n_training_images": len(model.structure_subset_),
         "cccp_rounds": [{k: (float(v) if isinstance(v, (float, np.floating)) else v)
                          for k, v in r.items()} for r in rounds],
         "cccp_objective": structure.learner_.cccp_objective_.tolist()}

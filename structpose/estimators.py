@@ -26,7 +26,7 @@ from .camera import KINECT_V2_HALF, MODEL_UNIT, DepthCamera
 from .candidates import check_proposals, read_depth, subgrid_offsets
 from .datasets.base import (PREDICT_CHUNK, DepthDataset, as_dataset, image_chunks,
                             predict_labelled, training_subset)
-from .inference import dense_max_sum, mbr_candidates
+from .inference import dense_max_sum, mbr_candidates, pool_max_marginals
 from .inference.tree import expanded_weights
 from .learners import (DualCoordinateSSVM, FrankWolfeSSVM, NSlackSSVM, OneSlackSSVM,
                        SubgradientSSVM)
@@ -50,6 +50,11 @@ LEARNERS = {"dual_cd": DualCoordinateSSVM, "n_slack": NSlackSSVM, "one_slack": O
 _NAMED_TOL = 0.01
 """``tol`` of a named learner when ``PictorialStructureSVM(tol=None)``: a 1 % duality gap."""
 
+_MEMBER_ATTRIBUTES = ("depth_offset_", "anchors_", "feature_names_", "n_training_samples_",
+                      "learner_", "model_", "coef_", "unary_coef_", "deformation_",
+                      "cooccurrence_", "type_offsets_")
+"""The fitted attributes of one structured SVM; an ensemble's are its first member's."""
+
 _LOSSES = ("distance", "hamming", "binarised_mse")
 _INFERENCE = ("auto", "matrix", "grid")
 
@@ -64,7 +69,10 @@ class PictorialStructureSVM(BaseEstimator):
     With ``n_types`` > 1 every part also takes a latent type, which selects
     its unary weights and its edge's deformation and rest offset, plus a
     co-occurrence term of the types of each edge's ends (see ``n_types``).
-    Prediction is exact max-sum dynamic programming on the tree.
+    Prediction is exact max-sum dynamic programming on the tree. With
+    ``n_estimators`` > 1 it is an ensemble of such models, each learned from
+    its own draw of ``max_samples`` images and decoded together (see
+    ``n_estimators``).
 
     Training is latent: the configuration standing for the ground truth is
     not observed, since the true joints are rarely exactly on a candidate.
@@ -158,17 +166,30 @@ class PictorialStructureSVM(BaseEstimator):
         grows linearly with them while its accuracy stops improving (100,
         300 and 1,000 were measured on the validation set: 300 was best,
         ``benchmarks/RESULTS.md``). None: all images.
+    n_estimators : int, default=3
+        Members of the ensemble. Each learns from its own draw of
+        ``max_samples`` images (:meth:`training_subsets`); prediction
+        averages their per-part softmaxes at ``mbr_temperature`` (a linear
+        opinion pool, :func:`~structpose.inference.pool_max_marginals`) and
+        decodes and refines the average, at ``n_estimators`` times the cost
+        of one model's fit and DP. Needs ``mbr_temperature``. With no more
+        than ``max_samples`` images every member would learn from the same
+        ones, and one is fitted. One model's decision is noisy where a
+        part's max-marginals are flat; 3 members beat 1 on two validation
+        sets, and 5 added a third as much again for 1.7 times the cost
+        (``benchmarks/RESULTS.md``).
     inference : {"auto", "matrix", "grid"}, default="auto"
         DP message method (see :func:`~structpose.inference.tree_max_sum`).
     mbr_temperature : float or None, default=0.01
         Per-part decoding: each part takes the candidate with the most
         probability within ``mbr_radius`` under a softmax of its
         max-marginals at this temperature (score units; the margin is scaled
-        to the task loss, at most 1), the minimum-Bayes-risk decision for a
-        per-joint hit (:func:`~structpose.inference.mbr_candidates`). PDJ
-        scores joints one by one, and the MAP candidate often sits on the rim
-        of a plateau of near-optimal max-marginals. None: the MAP
-        configuration.
+        to the task loss, at most 1; an ensemble averages its members'
+        softmaxes), the minimum-Bayes-risk decision for a per-joint hit
+        (:func:`~structpose.inference.mbr_candidates`). PDJ scores joints one
+        by one, and the MAP candidate often sits on the rim of a plateau of
+        near-optimal max-marginals. None: the MAP configuration (of a single
+        model, ``n_estimators=1``).
     mbr_radius : float, default=2.0
         Hit radius of that decision, in grid steps (``spacing`` pixels; within
         each candidate grid).
@@ -182,11 +203,19 @@ class PictorialStructureSVM(BaseEstimator):
     n_jobs : int, default=None
         Parallel oracle calls (joblib).
     random_state : int, RandomState instance or None, default=None
-        The subset of ``max_samples`` images and the learner's sample orders.
+        The members' subsets of ``max_samples`` images, the type offsets'
+        k-means and the learner's sample orders.
     verbose : int, default=0
 
     Attributes
     ----------
+    estimators_ : list of PictorialStructureSVM
+        The members, each fitted with ``n_estimators=1`` on its subset (the
+        members themselves have no ``estimators_``). The attributes below
+        are the first member's, so that an ensemble of one is the single
+        model it holds.
+    subsets_ : list of int ndarray
+        The rows of the training proposals each member learned from.
     model_ : PictorialStructure
         The bound structured model.
     learner_ : LatentSSVM
@@ -212,15 +241,15 @@ class PictorialStructureSVM(BaseEstimator):
         the mean pose.
     feature_names_ : list of str
     n_training_samples_ : int
-        Images the structured SVM learned from (at most ``max_samples``).
+        Images the first member learned from (at most ``max_samples``).
     """
 
     def __init__(self, skeleton=K2HGD, *, learner="dual_cd", C=0.01, loss="distance", tau=0.2,
                  loss_scale=0.1, loss_dims=2, latent_radius=0.02, pairwise=True, n_types=4,
                  unary_features=None, min_deformation=0.001, min_heat_weight=0.2,
                  max_cccp_iter=5, max_iter=None, tol=None, warm_start=False, max_samples=300,
-                 inference="auto", mbr_temperature=0.01, mbr_radius=2.0, refine=True,
-                 camera=None, n_jobs=None, random_state=None, verbose=0):
+                 n_estimators=3, inference="auto", mbr_temperature=0.01, mbr_radius=2.0,
+                 refine=True, camera=None, n_jobs=None, random_state=None, verbose=0):
         self.skeleton = skeleton
         self.learner = learner
         self.C = C
@@ -239,6 +268,7 @@ class PictorialStructureSVM(BaseEstimator):
         self.tol = tol
         self.warm_start = warm_start
         self.max_samples = max_samples
+        self.n_estimators = n_estimators
         self.inference = inference
         self.mbr_temperature = mbr_temperature
         self.mbr_radius = mbr_radius
@@ -289,6 +319,11 @@ class PictorialStructureSVM(BaseEstimator):
             check_positive(self.tol, "tol", allow_zero=True)
         if self.max_samples is not None:
             check_positive(self.max_samples, "max_samples", integer=True)
+        check_positive(self.n_estimators, "n_estimators", integer=True)
+        if self.n_estimators > 1 and self.mbr_temperature is None:
+            raise ValueError(f"n_estimators={self.n_estimators} needs per-part decoding (the "
+                             "members' softmaxes at mbr_temperature are averaged); got "
+                             "mbr_temperature=None, whose MAP decoding needs n_estimators=1")
         check_choice(self.inference, "inference", _INFERENCE)
         if self.camera is not None and not isinstance(self.camera, DepthCamera):
             raise TypeError(f"camera must be a DepthCamera, got {type(self.camera).__name__}")
@@ -348,7 +383,8 @@ class PictorialStructureSVM(BaseEstimator):
         What the structured hinge of joint training needs (see
         :mod:`structpose.joint`): the imputed configuration (the best-scoring
         one among the candidates within ``latent_radius`` of the true joints)
-        and the configuration the loss is measured against.
+        and the configuration the loss is measured against; an ensemble's
+        first member's.
 
         Parameters
         ----------
@@ -395,9 +431,28 @@ class PictorialStructureSVM(BaseEstimator):
         return LEARNERS[self.learner](model, C=self.C, verbose=max(self.verbose - 1, 0),
                                       **overrides)
 
+    def training_subsets(self, n_samples):
+        """The rows each member learns from when fitted on ``n_samples`` images.
+
+        ``n_estimators`` draws of ``max_samples`` rows without replacement,
+        one after the other from ``random_state`` (the first is the single
+        model's draw); one array of all rows when there are no more than
+        ``max_samples``.
+
+        Returns
+        -------
+        subsets : list of sorted int ndarray
+        """
+        check_positive(n_samples, "n_samples", integer=True)
+        if self.max_samples is None or n_samples <= self.max_samples:
+            return [np.arange(n_samples)]
+        rng = check_random_state(self.random_state)
+        return [training_subset(n_samples, self.max_samples, rng)
+                for _ in range(self.n_estimators)]
+
     # -- estimator API --------------------------------------------------------------
-    def fit(self, proposals, joints):
-        """Learn the unary and deformation weights.
+    def fit(self, proposals, joints, subsets=None):
+        """Learn the unary and deformation weights of every member.
 
         Parameters
         ----------
@@ -405,6 +460,11 @@ class PictorialStructureSVM(BaseEstimator):
             Candidates (with unary features, e.g. from ``PartAppearance``).
         joints : array-like of shape (n_samples, n_parts, 3)
             True ``(u, v, depth)`` joints: pixels and metres.
+        subsets : list of int array-like, default=None
+            The rows of ``proposals`` each member learns from, one array per
+            member and at most ``n_estimators`` (e.g. :meth:`training_subsets`
+            of a larger set, when only the images it draws carry features);
+            None: ``training_subsets(len(proposals))``.
 
         Returns
         -------
@@ -419,8 +479,27 @@ class PictorialStructureSVM(BaseEstimator):
             raise ValueError(f"proposals have {proposals.n_parts} parts, the skeleton "
                              f"{self.skeleton.n_joints}")
         camera = self.check_image_shape(proposals.depth.shape[1:])
-        subset = training_subset(len(proposals), self.max_samples, self.random_state)
-        proposals, joints = proposals[subset], joints[subset]
+        if subsets is None:
+            subsets = self.training_subsets(len(proposals))
+        else:
+            subsets = _check_subsets(subsets, len(proposals), self.n_estimators)
+        previous = []
+        if self.warm_start and hasattr(self, "coef_"):
+            # a member, or a model pickled before ensembles, is its own only member
+            previous = getattr(self, "estimators_", [self])
+        members = []
+        for k, subset in enumerate(subsets):
+            member = clone(self).set_params(n_estimators=1, max_samples=None)
+            init = previous[k] if k < len(previous) else None
+            members.append(member._fit_subset(proposals[subset], joints[subset], camera, init))
+        # assigned only now: a failed fit leaves a fitted estimator as it was
+        for name in _MEMBER_ATTRIBUTES:
+            setattr(self, name, getattr(members[0], name))
+        self.estimators_, self.subsets_ = members, subsets
+        return self
+
+    def _fit_subset(self, proposals, joints, camera, previous):
+        """Fit this single model on validated inputs, warm-started from ``previous`` (or None)."""
         surface = read_depth(proposals.depth, joints[..., :2], proposals.person_depth)
         depth_offset = np.median(joints[..., 2] - surface, axis=0)
         Z = self._observed(proposals, joints, depth_offset, camera)
@@ -442,15 +521,14 @@ class PictorialStructureSVM(BaseEstimator):
             latent_radius=self.latent_radius / MODEL_UNIT, pairwise=self.pairwise,
             method=self.inference, type_offsets=type_offsets)
         init = None
-        if (self.warm_start and getattr(self, "feature_names_", None) == feature_names
-                and self.model_.n_types == model.n_types and self.coef_.shape[0] > 0):
-            init = self.coef_
+        if (previous is not None and previous.feature_names_ == feature_names
+                and previous.model_.n_types == model.n_types and previous.coef_.shape[0] > 0):
+            init = previous.coef_
         learner = LatentSSVM(self._make_learner(model), max_cccp_iter=self.max_cccp_iter,
                              verbose=self.verbose).fit(X, Z - anchors, init=init)
-        # assigned only now: a failed fit leaves a fitted estimator as it was
         self.depth_offset_, self.anchors_ = depth_offset, anchors
         self.feature_names_ = feature_names
-        self.n_training_samples_ = len(subset)
+        self.n_training_samples_ = len(proposals)
         self.learner_ = learner
         self.model_ = learner.model_
         self.coef_ = learner.coef_
@@ -483,9 +561,21 @@ class PictorialStructureSVM(BaseEstimator):
         """Decoded candidate indices ``(n, K)`` and the max-marginals ``(n, K, n_candidates)``.
 
         The max-marginals are None when neither the decoding nor ``refine``
-        needs them.
+        needs them; an ensemble's are its pooled scores.
         """
         self._check_decoding_params()
+        members = getattr(self, "estimators_", ())
+        if len(members) > 1:
+            if self.mbr_temperature is None:
+                raise ValueError(f"an ensemble of {len(members)} members is decoded from its "
+                                 "averaged softmaxes; mbr_temperature=None (MAP) is not defined "
+                                 "for it, set mbr_temperature > 0")
+            stacked = np.stack([member.model_.batch_max_marginals(
+                member._inference_inputs(proposals)[1], member.coef_)[1] for member in members])
+            max_marginals = pool_max_marginals(stacked, temperature=self.mbr_temperature)
+            configs = mbr_candidates(max_marginals, grid_shape=proposals.grid_shape,
+                                     temperature=self.mbr_temperature, radius=self.mbr_radius)
+            return configs, max_marginals
         if self.mbr_temperature is None and not self.refine:
             configs = self.model_.batch_inference(X, self.coef_)
             return self.model_.candidate_indices(X, configs), None
@@ -550,6 +640,9 @@ class PictorialStructureSVM(BaseEstimator):
         """
         check_is_fitted(self, "coef_")
         proposals = check_proposals(proposals)
+        if len(getattr(self, "estimators_", ())) > 1:
+            raise ValueError(f"predict_dense needs a single model, this is an ensemble of "
+                             f"{len(self.estimators_)} (fit with n_estimators=1)")
         if self.model_.n_types > 1:
             raise ValueError("predict_dense needs a model with one type per part (n_types=1)")
         if self.feature_names_ != ["heat"]:
@@ -588,10 +681,12 @@ class PictorialStructureSVM(BaseEstimator):
         return joints
 
     def __setstate__(self, state):
-        # Pickled before mixture types or per-part decoding existed: predict as it did then.
+        # Pickled before mixture types, per-part decoding or ensembles existed: predict as
+        # it did then.
         state.setdefault("n_types", 1)
         state.setdefault("mbr_temperature", None)
         state.setdefault("mbr_radius", 2.0)
+        state.setdefault("n_estimators", 1)
         if "coef_" in state:
             state.setdefault("cooccurrence_", None)
             state.setdefault("type_offsets_", None)
@@ -612,10 +707,11 @@ class StructPose(BaseEstimator):
     over the candidates). ``fit(X, y)`` follows the paper's Algorithm 1 on
     CPU or GPU: train the FCN, turn its heat maps into proposals, train the
     appearance network on them, learn the structured SVM on the appearance
-    features of ``structure.max_samples`` of the images, and then, with
-    ``joint_rounds``, fine-tune both networks through the structured hinge
-    and refit the structured SVM. The
-    stages are cloned in ``fit`` and tuned with nested names, e.g.
+    features of ``structure.max_samples`` of the images (each member of an
+    ensemble on its own draw), and then, with ``joint_rounds``, fine-tune
+    both networks through the structured hinge (the first member's) and
+    refit the structured SVM. The stages are cloned in ``fit`` and tuned
+    with nested names, e.g.
     ``StructPose().set_params(structure__C=0.1, proposer__n_epochs=10)``.
 
     With ``n_rounds > 1`` the stages are cascaded through inference: each
@@ -676,7 +772,9 @@ class StructPose(BaseEstimator):
     structures_ : list of PictorialStructureSVM
         One structured stage per round.
     structure_subset_ : int ndarray of shape (n_structured,)
-        Indices of the training images the structured stages learned from.
+        Indices of the training images the structured stages learned from
+        (the union of the members' draws; ``structure_.subsets_`` holds each
+        member's rows among them).
     history_ : list of dict
         Joint training, per round (round 0: the cascade): the objective terms
         (``"fcn_mse"``, ``"appearance_ce"``, ``"hinge"``, ``"structured_objective"``,
@@ -805,9 +903,9 @@ class StructPose(BaseEstimator):
         Memory does not grow with the training set beyond its labels: the
         FCN streams batches (a dataset is read batch by batch; arrays are
         referenced), the appearance stage learns from
-        ``appearance.max_samples`` images and the structured stage from
-        ``structure.max_samples`` of those, the only images whose candidates
-        are computed.
+        ``appearance.max_samples`` images and each member of the structured
+        stage from ``structure.max_samples`` of those, the only images whose
+        candidates are computed.
 
         Parameters
         ----------
@@ -830,7 +928,10 @@ class StructPose(BaseEstimator):
         # no stage learns from the full heat maps: not keeping them saves 0.26 MB per image
         proposals = copy.copy(proposer).set_params(keep_heatmaps=False).transform(X_a)
         appearance = fit_stage(appearance, proposals, y_a)
-        subset = training_subset(len(learned), structure.max_samples, structure.random_state)
+        # the members' draws, and the rows of their union, which alone get features
+        draws = structure.training_subsets(len(learned))
+        subset = np.unique(np.concatenate(draws))
+        members = [np.searchsorted(subset, draw) for draw in draws]
         X_s, y_s = X_a[subset], y_a[subset]
         proposals = proposals[subset]
         del X_a, y_a
@@ -839,7 +940,7 @@ class StructPose(BaseEstimator):
             if structures:
                 proposals = proposer.transform(X_s, centres=structures[-1].predict(features))
             features = appearance.transform(proposals)
-            structures.append(fit_stage(clone(structure), features, y_s))
+            structures.append(fit_stage(clone(structure), features, y_s, members))
         history = []
         if self.joint_rounds:
             proposer, appearance, structures, history = self._joint_training(
@@ -940,6 +1041,27 @@ class StructPose(BaseEstimator):
             pred = self.predict(X)
         return average_pdj_score(y, pred, thresholds=PAPER_THRESHOLDS,
                                  skeleton=self.structure_.skeleton)
+
+
+def _check_subsets(subsets, n_samples, n_estimators):
+    """``fit``'s ``subsets``: 1 to ``n_estimators`` non-empty 1-D row indices into ``n_samples``."""
+    if isinstance(subsets, np.ndarray) or not isinstance(subsets, (list, tuple)) or not subsets:
+        raise TypeError(f"subsets must be a non-empty list of index arrays (one per member), "
+                        f"got {type(subsets).__name__}")
+    if len(subsets) > n_estimators:
+        raise ValueError(f"subsets has {len(subsets)} arrays, one per member, but "
+                         f"n_estimators={n_estimators}")
+    checked = []
+    for k, subset in enumerate(subsets):
+        subset = np.asarray(subset)
+        if subset.ndim != 1 or not len(subset) or subset.dtype.kind not in "iu":
+            raise ValueError(f"subsets[{k}] must be a non-empty 1-D array of integer row "
+                             f"indices, got shape {subset.shape} and dtype {subset.dtype}")
+        if subset.min() < 0 or subset.max() >= n_samples:
+            raise ValueError(f"subsets[{k}] must index the {n_samples} proposals (0 to "
+                             f"{n_samples - 1}), got {subset.min()} to {subset.max()}")
+        checked.append(subset)
+    return checked
 
 
 def _unset(value, unset):

@@ -282,7 +282,8 @@ def joint_round(proposer, appearance, structure, X, y, labels, *, features=None,
     _, after = structured_objective(structure, appearance.transform(same), y)
     features = appearance.transform(proposer.transform(X))
     # a shallow copy keeps the fitted weights for the warm start; fit replaces them
-    refit = copy.copy(structure).set_params(warm_start=True).fit(features, y)
+    refit = copy.copy(structure).set_params(warm_start=True).fit(
+        features, y, getattr(structure, "subsets_", None))
     objective, hinge = structured_objective(refit, features, y)
     return proposer, appearance, refit, features, {
         "fcn_mse": float(mse), "fcn_hinge": float(fcn_hinge), "appearance_ce": float(ce),

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from structpose.inference import brute_force_max_sum, mbr_candidates, tree_max_sum
+from structpose.inference import (brute_force_max_sum, mbr_candidates, pool_max_marginals,
+                                  tree_max_sum)
 from structpose.skeleton import Skeleton
 
 
@@ -99,3 +100,47 @@ def test_bad_input():
     bad[0, 0] = -np.inf
     with pytest.raises(ValueError, match="every part needs a candidate"):
         mbr_candidates(bad, **kwargs)
+
+
+@pytest.mark.parametrize("temperature", [0.01, 0.3])
+def test_pooled_scores_are_the_log_of_the_mean_softmax(temperature):
+    stacked = np.stack([_max_marginals(seed) for seed in range(3)])
+    pooled = pool_max_marginals(stacked, temperature=temperature)
+    mean = np.zeros(stacked.shape[1:])
+    for m in stacked:
+        for b, k in np.ndindex(m.shape[:2]):
+            p = np.exp((m[b, k] - m[b, k].max()) / temperature)
+            mean[b, k] += p / p.sum() / len(stacked)
+    with np.errstate(divide="ignore"):
+        np.testing.assert_allclose(pooled, temperature * np.log(mean), rtol=1e-9, atol=1e-12)
+    # -inf exactly where no model has the candidate; one model is its own log-softmax
+    np.testing.assert_array_equal(np.isneginf(pooled), np.isneginf(stacked).all(axis=0))
+    one = pool_max_marginals(stacked[:1], temperature=temperature)
+    np.testing.assert_array_equal(mbr_candidates(one, grid_shape=(3, 4), temperature=temperature,
+                                                 radius=1.5),
+                                  _reference(stacked[0], (3, 4), temperature, 1.5))
+
+
+def test_pooling_keeps_candidates_whose_probability_underflows():
+    # 30 score units below the maximum at T=0.01 is exp(-3000): 0 in float64
+    m = np.array([[[[0.0, -30.0, -np.inf]]], [[[0.0, -30.0, -31.0]]]])
+    pooled = pool_max_marginals(m, temperature=0.01)
+    # both models put all but exp(-3000) on candidate 0; only the second has candidate 2
+    np.testing.assert_allclose(pooled[0, 0], [0.0, -30.0, -31.0 + 0.01 * np.log(0.5)],
+                               rtol=0, atol=1e-12)
+    assert np.isfinite(pooled).all()
+
+
+def test_pooling_bad_input():
+    stacked = np.stack([_max_marginals(0), _max_marginals(1)])
+    with pytest.raises(ValueError, match=r"max_marginals must have shape \(M, B, K, n\)"):
+        pool_max_marginals(stacked[0], temperature=0.1)
+    with pytest.raises(ValueError, match="temperature must be > 0"):
+        pool_max_marginals(stacked, temperature=-1.0)
+    bad = stacked.copy()
+    bad[1, 0, 0, 3] = np.inf
+    with pytest.raises(ValueError, match="max_marginals must be finite or -inf"):
+        pool_max_marginals(bad, temperature=0.1)
+    bad[1, 0, 0] = -np.inf
+    with pytest.raises(ValueError, match="every model needs a candidate"):
+        pool_max_marginals(bad, temperature=0.1)

@@ -6,12 +6,14 @@ import pickle
 import numpy as np
 import pytest
 from sklearn.base import clone
-from sklearn.exceptions import NotFittedError
+from sklearn.exceptions import ConvergenceWarning, NotFittedError
 from sklearn.model_selection import GridSearchCV
 
 from structpose.datasets import make_depth_poses
+from structpose.datasets.base import training_subset
 from structpose.camera import MODEL_UNIT
 from structpose.estimators import PictorialStructureSVM
+from structpose.learners.latent import LatentSSVM
 from structpose.inference import mbr_candidates
 from structpose.metrics import average_pdj_score, make_pdj_scorer, pdj_score
 from structpose.models import PictorialStructure
@@ -82,7 +84,8 @@ def test_pairwise_terms_fix_the_confused_parts(data, fitted):
 def test_unary_only_model_takes_each_parts_best_unary(data):
     (P, y), (P_test, _) = data
     model = PictorialStructureSVM(pairwise=False, learner="frank_wolfe", max_iter=20,
-                                  max_cccp_iter=1, mbr_temperature=None).fit(P, y)
+                                  max_cccp_iter=1, mbr_temperature=None,
+                                  n_estimators=1).fit(P, y)
     assert model.coef_.shape == (K2HGD.n_joints,)
     np.testing.assert_array_equal(model.deformation_, 0)
     configs = model.predict_configurations(P_test)
@@ -339,3 +342,140 @@ def test_predict_dense_is_the_models_own_max_sum_over_every_cell(data):
         positions = camera.to_model_frame(uvz, person[i:i + 1]) - model.anchors_[None, :, None]
         best, _ = tree_max_sum(unary, positions, model.deformation_, K2HGD, method="matrix")
         np.testing.assert_array_equal(joints[i, :, :2], uv.reshape(-1, 2)[best[0]])
+
+
+@pytest.fixture(scope="module")
+def ensemble(data):
+    (P, y), _ = data
+    with pytest.warns(ConvergenceWarning):
+        return PictorialStructureSVM(learner="frank_wolfe", C=1.0, max_iter=30, max_cccp_iter=2,
+                                     max_samples=20, n_estimators=3, random_state=0).fit(P, y)
+
+
+def test_ensemble_members_are_single_models_fitted_on_their_draws(data, ensemble):
+    (P, y), _ = data
+    draws = ensemble.training_subsets(len(P))
+    assert len(draws) == 3 and all(len(d) == 20 and (np.diff(d) > 0).all() for d in draws)
+    # the first draw is the single model's; the others differ from it
+    np.testing.assert_array_equal(draws[0], training_subset(len(P), 20, 0))
+    assert not np.array_equal(draws[0], draws[1]) and not np.array_equal(draws[1], draws[2])
+    assert len(ensemble.estimators_) == 3
+    for draw, used, member in zip(draws, ensemble.subsets_, ensemble.estimators_):
+        np.testing.assert_array_equal(used, draw)
+        with pytest.warns(ConvergenceWarning):
+            single = clone(ensemble).set_params(n_estimators=1, max_samples=None).fit(
+                P[draw], y[draw])
+        np.testing.assert_array_equal(member.coef_, single.coef_)
+        np.testing.assert_array_equal(member.anchors_, single.anchors_)
+        assert member.n_estimators == 1 and not hasattr(member, "estimators_")
+    assert ensemble.coef_ is ensemble.estimators_[0].coef_
+    assert ensemble.n_training_samples_ == 20
+
+
+def test_ensemble_decodes_the_mean_of_its_members_softmaxes(data, ensemble):
+    _, (P_test, _) = data
+    T, radius = ensemble.mbr_temperature, ensemble.mbr_radius
+    probs = []
+    for member in ensemble.estimators_:
+        _, X = member._inference_inputs(P_test)
+        _, m = member.model_.batch_max_marginals(X, member.coef_)
+        p = np.exp((m - m.max(axis=2, keepdims=True)) / T)
+        probs.append(p / p.sum(axis=2, keepdims=True))
+    mean = np.mean(probs, axis=0)
+    # the expected hits of every candidate, by loops over its definition (one grid)
+    h, w = P_test.grid_shape
+    rows, cols = np.divmod(np.arange(h * w), w)
+    near = (rows[:, None] - rows) ** 2 + (cols[:, None] - cols) ** 2 <= radius ** 2
+    expected = np.argmax(mean @ near.T, axis=2)
+    configs = ensemble.predict_configurations(P_test)
+    np.testing.assert_array_equal(configs, expected)
+    # members disagree: the pooled decision is not the first member's alone
+    assert np.mean(configs != ensemble.estimators_[0].predict_configurations(P_test)) > 0.02
+    unrefined = copy.copy(ensemble).set_params(refine=False).predict(P_test)
+    chosen = np.take_along_axis(P_test.positions, configs[..., None, None], axis=2)[:, :, 0]
+    np.testing.assert_array_equal(unrefined[..., :2], chosen[..., :2])
+    np.testing.assert_allclose(unrefined[..., 2], chosen[..., 2] + ensemble.depth_offset_)
+
+
+def test_an_ensemble_of_copies_predicts_like_its_member(data, fitted):
+    _, (P_test, _) = data
+    copies = copy.copy(fitted)
+    copies.estimators_ = [fitted.estimators_[0]] * 3
+    np.testing.assert_array_equal(copies.predict_configurations(P_test),
+                                  fitted.predict_configurations(P_test))
+    np.testing.assert_allclose(copies.predict(P_test), fitted.predict(P_test), atol=1e-9)
+
+
+def test_an_ensemble_on_few_images_fits_one_member(data, fitted):
+    (P, y), _ = data
+    assert [len(s) for s in fitted.training_subsets(len(P))] == [len(P)]
+    model = clone(fitted).set_params(n_estimators=3)
+    with pytest.warns(ConvergenceWarning):
+        model.fit(P, y)
+    assert len(model.estimators_) == 1
+    np.testing.assert_array_equal(model.coef_, fitted.coef_)
+
+
+@pytest.mark.parametrize("params, error, match", [
+    (dict(n_estimators=0), ValueError, "n_estimators must be > 0"),
+    (dict(n_estimators=2.0), TypeError, "n_estimators must be an integer"),
+    (dict(n_estimators=2, mbr_temperature=None), ValueError, "n_estimators=2 needs per-part"),
+])
+def test_bad_ensemble_parameters_fail_before_training(data, params, error, match):
+    (P, y), _ = data
+    with pytest.raises(error, match=match):
+        PictorialStructureSVM(**params).fit(P, y)
+
+
+@pytest.mark.parametrize("subsets, error, match", [
+    (np.arange(5), TypeError, "subsets must be a non-empty list"),
+    ([], TypeError, "subsets must be a non-empty list"),
+    ([np.arange(5), []], ValueError, r"subsets\[1\] must be a non-empty 1-D array"),
+    ([[0.5, 1.0]], ValueError, r"subsets\[0\] must be a non-empty 1-D array of integer"),
+    ([[0, 40]], ValueError, r"subsets\[0\] must index the 40 proposals \(0 to 39\), got 0 to 40"),
+])
+def test_bad_subsets_fail_before_training(data, subsets, error, match):
+    (P, y), _ = data
+    with pytest.raises(error, match=match):
+        PictorialStructureSVM(n_estimators=2).fit(P, y, subsets)
+
+
+def test_an_ensemble_refuses_what_only_a_single_model_defines(data, ensemble):
+    _, (P_test, _) = data
+    with pytest.raises(ValueError, match="mbr_temperature=None .* is not defined"):
+        copy.copy(ensemble).set_params(mbr_temperature=None).predict(P_test)
+    with pytest.raises(ValueError, match="predict_dense needs a single model"):
+        copy.copy(ensemble).set_params(n_types=1).predict_dense(P_test)
+
+
+def test_a_warm_started_ensemble_starts_each_member_from_its_own_weights(data, ensemble,
+                                                                        monkeypatch):
+    (P, y), _ = data
+    starts = []
+    fit = LatentSSVM.fit
+
+    def recording_fit(self, X, Y, init=None):
+        starts.append(init)
+        return fit(self, X, Y, init=init)
+
+    monkeypatch.setattr(LatentSSVM, "fit", recording_fit)
+    warm = copy.copy(ensemble).set_params(warm_start=True, max_iter=1, max_cccp_iter=1)
+    with pytest.warns(ConvergenceWarning):
+        warm.fit(P, y)
+    assert len(starts) == 3
+    for init, member in zip(starts, ensemble.estimators_):
+        assert init is member.coef_
+    # the previous members are kept as they were
+    assert ensemble.estimators_[0].coef_ is ensemble.coef_
+    assert warm.estimators_[0] is not ensemble.estimators_[0]
+    starts.clear()
+    with pytest.warns(ConvergenceWarning):
+        clone(warm).set_params(warm_start=False).fit(P, y)
+    assert starts == [None] * 3
+
+
+def test_more_subsets_than_members_fail_before_training(data):
+    (P, y), _ = data
+    with pytest.raises(ValueError, match="subsets has 2 arrays, one per member, but "
+                                         "n_estimators=1"):
+        PictorialStructureSVM(n_estimators=1).fit(P, y, [np.arange(5), np.arange(5, 10)])

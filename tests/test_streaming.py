@@ -166,8 +166,12 @@ def test_structpose_learns_from_subsets_of_a_larger_set(data):
     assert model.appearance_.n_training_samples_ == 12
     assert model.appearance_.template_labels_.shape == (12, 19)
     learned = training_subset(24, 12, 0)
-    # the structured stage's images lie among the appearance stage's
-    assert np.isin(model.structure_subset_, learned).all() and len(model.structure_subset_) == 8
+    # the structured stage's images lie among the appearance stage's, 8 per member
+    structure = model.structure_
+    assert np.isin(model.structure_subset_, learned).all()
+    assert [len(rows) for rows in structure.subsets_] == [8] * structure.n_estimators
+    np.testing.assert_array_equal(np.unique(np.concatenate(structure.subsets_)),
+                                  np.arange(len(model.structure_subset_)))
 
 
 def test_predict_in_chunks_equals_one_chunk(data, monkeypatch):

@@ -99,10 +99,37 @@ def test_stages_are_fitted_clones_with_the_shared_settings(fitted):
     assert fitted.proposer_.random_state == 0 and fitted.structure_.random_state == 0
     mine = StructPose(PartProposer(random_state=7), random_state=0)._stages()
     assert mine[0].random_state == 7 and mine[2].random_state == 0
-    # the structured stage learned from max_samples of the 24 images, and says which
-    assert len(fitted.structure_subset_) == 16 == fitted.structure_.n_training_samples_
-    assert (np.diff(fitted.structure_subset_) > 0).all()
+    # each member of the structured stage learned from max_samples of the 24 images, and
+    # structure_subset_ says which
+    structure = fitted.structure_
+    assert [len(rows) for rows in structure.subsets_] == [16] * structure.n_estimators
+    assert structure.n_training_samples_ == 16 and (np.diff(fitted.structure_subset_) > 0).all()
+    np.testing.assert_array_equal(np.unique(np.concatenate(structure.subsets_)),
+                                  np.arange(len(fitted.structure_subset_)))
     assert (fitted.structure_.unary_coef_[..., 0] >= fitted.structure_.min_heat_weight).all()
+
+
+def test_each_member_of_the_structured_ensemble_learns_from_its_own_draw(data):
+    X, y = data
+    model = tiny_model()
+    model.set_params(structure__n_estimators=2, structure__max_samples=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model.fit(X, y)
+    # the appearance stage learned from all 24 images; the members drew 10 each
+    draws = model.check_params()[2].training_subsets(len(X))
+    union = np.union1d(*draws)
+    np.testing.assert_array_equal(model.structure_subset_, union)
+    assert len(model.structure_.estimators_) == 2
+    for draw, rows, member in zip(draws, model.structure_.subsets_, model.structure_.estimators_):
+        np.testing.assert_array_equal(model.structure_subset_[rows], draw)
+        # the member is the single model fitted on its draw's features
+        features = model.appearance_.transform(model.proposer_.transform(X[draw]))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            single = clone(member).fit(features, y[draw])
+        np.testing.assert_allclose(member.coef_, single.coef_, rtol=1e-6, atol=1e-9)
+    assert model.predict(X[:2]).shape == (2,) + y.shape[1:]
 
 
 def test_default_learner_certifies_every_cccp_round(fitted):
@@ -269,7 +296,10 @@ def test_joint_training_lowers_its_structured_loss_and_persists(data, tmp_path):
     X, y = data
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        model = tiny_model(joint_rounds=1, joint_weight=20.0).fit(X, y)
+        # three members of 8 images leave training images for the held-out PDJ
+        model = tiny_model(joint_rounds=1, joint_weight=20.0)
+        model.set_params(structure__max_samples=8).fit(X, y)
+    assert len(model.structure_subset_) < len(X)
     cascade, joint = model.history_
     assert (cascade["round"], joint["round"]) == (0, 1)
     # the network steps lower the hinge of the structured weights they were tuned against

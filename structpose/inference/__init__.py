@@ -7,7 +7,7 @@ learners.
 
 from .brute_force import (brute_force_log_partition, brute_force_max_sum,
                           brute_force_mixture_max_sum)
-from .decoding import mbr_candidates
+from .decoding import mbr_candidates, pool_max_marginals
 from .dense import dense_candidates, dense_max_sum
 from .distance_transform import distance_transform
 from .grid import quantise_depth
@@ -23,4 +23,5 @@ __all__ = ["tree_max_sum", "configuration_score", "tree_log_partition", "tree_ma
            "mixture_loss_augmented_max_sum", "part_losses",
            "configuration_loss", "loss_augmented_max_sum", "brute_force_max_sum",
            "brute_force_log_partition", "brute_force_mixture_max_sum", "dense_max_sum",
-           "dense_candidates", "distance_transform", "quantise_depth", "mbr_candidates"]
+           "dense_candidates", "distance_transform", "quantise_depth", "mbr_candidates",
+           "pool_max_marginals"]

@@ -21,6 +21,9 @@ the candidates of ``i``'s own grid within ``radius`` grid steps, so the sums
 are a small stencil over each grid. Ties go to the larger max-marginal, then
 to the lower index, so that as ``T -> 0`` the decision is each part's
 max-marginal arg-max: the MAP candidate when it is unique.
+
+An ensemble of models (:func:`pool_max_marginals`) is decoded the same way
+from the average of its members' distributions (a linear opinion pool).
 """
 
 import numpy as np
@@ -28,7 +31,7 @@ import numpy as np
 from ..utils.validation import check_positive
 from ._validation import _as_real, check_temperature
 
-__all__ = ["mbr_candidates"]
+__all__ = ["mbr_candidates", "pool_max_marginals"]
 
 
 def mbr_candidates(max_marginals, *, grid_shape, temperature, radius):
@@ -83,6 +86,49 @@ def mbr_candidates(max_marginals, *, grid_shape, temperature, radius):
     # lexsort's last key is the primary one, and the last of each sorted row wins
     lower_index = np.broadcast_to(-np.arange(n), m.shape)
     return np.lexsort((lower_index, m, gain), axis=-1)[..., -1]
+
+
+def pool_max_marginals(max_marginals, *, temperature):
+    """Scores whose per-part softmax is the mean of several models' softmaxes.
+
+    ``T log mean_m p_m(i)``, with ``p_m`` model ``m``'s per-part Gibbs
+    distribution at temperature ``T`` (module docstring). Decoding the result
+    with :func:`mbr_candidates` at the same ``T`` maximises the expected hit
+    count under the averaged distribution, and it is the parabola that
+    refines the decision between grid points. Computed in log space, so no
+    candidate of positive probability underflows to ``-inf``.
+
+    Parameters
+    ----------
+    max_marginals : ndarray of shape (M, B, K, n)
+        Each of ``M`` models' max-marginals on the same candidates (score
+        units; ``-inf`` marks a candidate unavailable to that model). Every
+        model needs a finite entry per part.
+    temperature : float
+        ``T > 0``, score units.
+
+    Returns
+    -------
+    scores : ndarray of shape (B, K, n)
+        At most 0 (``T`` times a log-probability); ``-inf`` only where every
+        model has ``-inf``.
+    """
+    T = check_temperature(temperature)
+    m = _as_real(max_marginals, "max_marginals").astype(np.float64, copy=False)
+    if m.ndim != 4 or 0 in m.shape:
+        raise ValueError(f"max_marginals must have shape (M, B, K, n), got {m.shape}")
+    if np.isnan(m).any() or np.isposinf(m).any():
+        raise ValueError("max_marginals must be finite or -inf")
+    best = m.max(axis=3, keepdims=True)
+    if not np.isfinite(best).all():
+        raise ValueError("every model needs a candidate with a finite max-marginal per part")
+    with np.errstate(under="ignore", divide="ignore"):
+        z = (m - best) / T
+        z -= np.log(np.exp(z).sum(axis=3, keepdims=True))
+        top = z.max(axis=0)
+        shift = np.where(np.isfinite(top), top, 0.0)
+        pooled = shift + np.log(np.exp(z - shift).sum(axis=0)) - np.log(len(m))
+    return T * pooled
 
 
 def _check_grid_shape(grid_shape, n):
