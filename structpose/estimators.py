@@ -176,7 +176,8 @@ class PictorialStructureSVM(BaseEstimator):
         than ``max_samples`` images every member would learn from the same
         ones, and one is fitted. One model's decision is noisy where a
         part's max-marginals are flat; 3 members beat 1 on two validation
-        sets, and 5 added a third as much again for 1.7 times the cost
+        sets, and 5 added a third as much again at 1.6 to 1.8 times the cost
+        of 3, more than the demo's time budget allows
         (``benchmarks/RESULTS.md``).
     inference : {"auto", "matrix", "grid"}, default="auto"
         DP message method (see :func:`~structpose.inference.tree_max_sum`).
