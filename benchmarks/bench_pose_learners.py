@@ -15,6 +15,7 @@ set), all measured in the same run.
     python benchmarks/bench_pose_learners.py --peaks 1 2 3 2:13            # grids per part[:window]
     python benchmarks/bench_pose_learners.py --joint 3.0 2                 # joint training rounds
     python benchmarks/bench_pose_learners.py --subsets 100 300 1000        # structure__max_samples
+    python benchmarks/bench_pose_learners.py --members 1 3 5               # structure__n_estimators
     python benchmarks/bench_pose_learners.py --appearance-sweep "max_samples=300" "n_epochs=16"
 
 ``--validation-seed`` draws a second validation set (``--validation-seed 2027`` in
@@ -81,6 +82,9 @@ def main():
     parser.add_argument("--subsets", nargs="*", type=int, default=None,
                         help="structure__max_samples values to try (features of all the "
                              "training images; networks unchanged)")
+    parser.add_argument("--members", nargs="*", type=int, default=None,
+                        help="structure__n_estimators values to try (each member on its own "
+                             "draw of images, as StructPose.fit draws them; networks unchanged)")
     parser.add_argument("--appearance-sweep", nargs="*", default=None,
                         help="appearance parameters to try, e.g. 'max_samples=300' "
                              "'n_epochs=16,n_pairs=32000' (the appearance stage refitted on "
@@ -127,6 +131,8 @@ def main():
 
     if args.subsets:
         return subsets(model, X, y, X_val, y_val, args.subsets)
+    if args.members:
+        return members(model, X, y, val_features, y_val, args.members)
     if args.appearance_sweep:
         return appearance_settings(model, X, y, X_val, y_val,
                                    {spec: _parse(spec) for spec in args.appearance_sweep})
@@ -227,6 +233,37 @@ def subsets(model, X, y, X_val, y_val, sizes):
         print(f"structure__max_samples {size:>5}  {time.perf_counter() - start:6.1f} s  "
               f"{_validation(model.proposer_, model.appearance_, structure, X_val, y_val)}",
               flush=True)
+
+
+def members(model, X, y, val_features, y_val, counts):
+    """The full model's validation PDJ against the structured stage's ``n_estimators``.
+
+    Each count's members draw their images among the appearance stage's as
+    ``StructPose.fit`` draws them, so a row is what
+    ``StructPose(structure__n_estimators=count)`` fits on these networks. The
+    fit time includes the appearance features of the draws' union; the
+    predict time is the structured stage's alone, per validation image.
+    """
+    learned = training_subset(len(X), model.appearance_.max_samples,
+                              model.appearance_.random_state)
+    for count in counts:
+        structure = clone(model.structure_).set_params(n_estimators=count)
+        start = time.perf_counter()
+        draws = structure.training_subsets(len(learned))
+        union = np.unique(np.concatenate(draws))
+        rows = learned[union]
+        if count == model.structure_.n_estimators and not np.array_equal(rows, model.structure_subset_):
+            raise RuntimeError("the draws differ from the model's: fitted with other seeds?")
+        features = model.appearance_.transform(model.proposer_.transform(X[rows]))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            structure.fit(features, y[rows], [np.searchsorted(union, draw) for draw in draws])
+        seconds = time.perf_counter() - start
+        start = time.perf_counter()
+        pred = structure.predict(val_features)
+        per_image = (time.perf_counter() - start) / len(y_val)
+        print(f"structure__n_estimators {count:>2}  images {len(union):>5}  fit {seconds:6.1f} s  "
+              f"predict {1000 * per_image:.1f} ms/image  {_scores(y_val, pred)}", flush=True)
 
 
 def appearance_settings(model, X, y, X_val, y_val, settings):
