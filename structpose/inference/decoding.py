@@ -27,6 +27,7 @@ from the average of its members' distributions (a linear opinion pool).
 """
 
 import numpy as np
+from scipy.special import logsumexp
 
 from ..utils.validation import check_positive
 from ._validation import _as_real, check_temperature
@@ -124,10 +125,8 @@ def pool_max_marginals(max_marginals, *, temperature):
         raise ValueError("every model needs a candidate with a finite max-marginal per part")
     with np.errstate(under="ignore", divide="ignore"):
         z = (m - best) / T
-        z -= np.log(np.exp(z).sum(axis=3, keepdims=True))
-        top = z.max(axis=0)
-        shift = np.where(np.isfinite(top), top, 0.0)
-        pooled = shift + np.log(np.exp(z - shift).sum(axis=0)) - np.log(len(m))
+        z -= logsumexp(z, axis=3, keepdims=True)
+        pooled = logsumexp(z, axis=0) - np.log(len(m))
     return T * pooled
 
 
