@@ -227,16 +227,16 @@ def render_dataset(folder, n_samples, *, image_shape=(212, 256), camera=None,
     -------
     dataset : NpyDataset
     """
-    from .synthetic import (_check_bodies, _check_body_model, _check_camera, _check_difficulty,
-                            _check_sensor, render_samples, sample_seeds)
+    from .synthetic import (check_bodies, check_body_model, check_camera, check_difficulty,
+                            check_sensor, render_samples, sample_seeds)
 
     check_positive(n_samples, "n_samples", integer=True)
     check_positive(chunk_size, "chunk_size", integer=True)
-    camera = _check_camera(camera, image_shape)
-    level = _check_difficulty(difficulty)
-    held_out = _check_bodies(bodies)
-    smooth = _check_body_model(body_model)
-    sensor, distance = _check_sensor(sensor, distance)
+    camera = check_camera(camera, image_shape)
+    level = check_difficulty(difficulty)
+    held_out = check_bodies(bodies)
+    smooth = check_body_model(body_model)
+    sensor, distance = check_sensor(sensor, distance)
     folder = _open_folder(folder, overwrite)
     seeds = sample_seeds(n_samples, random_state)
     joints = np.empty((n_samples, K2HGD.n_joints, 3))

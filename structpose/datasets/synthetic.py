@@ -50,12 +50,13 @@ _VISIBILITY_TOL_DEPTH = 0.03   # metres: slack on "no deeper than the primitive 
 _VISIBILITY_SAMPLES = 16   # field samples on a joint's ray between the surface and the joint
 
 
-def _hard_share(level):
+def hard_share(level):
     """Fraction of samples drawn from the hard poses and orientations."""
     return 0.05 + 0.75 * level
 
 
-def _check_difficulty(difficulty):
+def check_difficulty(difficulty):
+    """``difficulty`` validated, as its numeric level in [0, 1]."""
     if isinstance(difficulty, str):
         if difficulty not in DIFFICULTIES:
             raise ValueError(f"difficulty must be one of {sorted(DIFFICULTIES)} or a number "
@@ -69,7 +70,8 @@ def _check_difficulty(difficulty):
     return float(difficulty)
 
 
-def _check_camera(camera, image_shape):
+def check_camera(camera, image_shape):
+    """The camera of ``image_shape`` images: ``camera`` checked, or the Kinect v2 scaled."""
     if (not isinstance(image_shape, (tuple, list)) or len(image_shape) != 2
             or not all(isinstance(s, numbers.Integral) and not isinstance(s, bool)
                        for s in image_shape)
@@ -91,18 +93,18 @@ def _check_camera(camera, image_shape):
     return camera
 
 
-def _check_bodies(bodies):
+def check_bodies(bodies):
     """``bodies`` validated, as the ``held_out`` flag of the renderer."""
     return check_choice(bodies, "bodies", BODIES) == "held_out"
 
 
-def _check_sensor(sensor, distance):
+def check_sensor(sensor, distance):
     """``sensor`` and ``distance`` validated (``distance`` as a pair of floats or None)."""
     check_choice(sensor, "sensor", SENSORS)
     return sensor, check_distance(distance, RANGES[sensor])
 
 
-def _check_body_model(body_model):
+def check_body_model(body_model):
     """``body_model`` validated, as the ``smooth`` flag of the renderer."""
     return check_choice(body_model, "body_model", BODY_MODELS) == "smooth"
 
@@ -120,7 +122,7 @@ def _draw_scene(rng, camera, level, held_out=False, sensor="kinect_v2", distance
         Per-sample scalars for ``info``.
     angles : dict of str to float
     """
-    hard, subject, category, angles, joints, frames = _draw_pose(rng, level, held_out)
+    hard, subject, category, angles, joints, frames = draw_pose(rng, level, held_out)
     body = body_primitives(joints, frames, subject)
     lift = np.array([0.0, -lowest_point(body), 0.0])     # stand on the floor y = 0
     joints = joints + lift
@@ -129,8 +131,8 @@ def _draw_scene(rng, camera, level, held_out=False, sensor="kinect_v2", distance
     extremes = (body.ell_centre[:, None, :]
                 + np.einsum("ekj,ej,sj->esk", body.ell_axes, body.ell_radii,
                             np.concatenate([np.eye(3), -np.eye(3)])))
-    placement, scenery, wall = _place(rng, camera, level, hard, joints,
-                                      extremes.reshape(-1, 3), joints, sensor, distance)
+    placement, scenery, wall = place(rng, camera, level, hard, joints,
+                                     extremes.reshape(-1, 3), joints, sensor, distance)
     scene = body.transformed(placement.rotation, placement.translation) + scenery
     meta = _meta(subject.height, subject.build, category, hard, placement, wall)
     return scene, placement.to_camera(joints), meta, angles
@@ -148,7 +150,7 @@ def _draw_smooth_scene(rng, camera, level, held_out=False, sensor="kinect_v2", d
     world, meta, angles
         As in :func:`_draw_scene`.
     """
-    hard, subject, category, angles, joints, frames = _draw_pose(rng, level, held_out)
+    hard, subject, category, angles, joints, frames = draw_pose(rng, level, held_out)
     shape = sample_shape(rng, subject.height, held_out)
     body, carried = smooth_body(joints, frames, shape)
     extremes = body.support(DIRECTIONS, n_sections=17)    # (n_limbs, 6, 3)
@@ -157,9 +159,9 @@ def _draw_smooth_scene(rng, camera, level, held_out=False, sensor="kinect_v2", d
     body = body.transformed(np.eye(3), lift)
     carried = carried.transformed(np.eye(3), lift)
     keep_clear = np.concatenate([joints, carried.box_centre, carried.cone_b])
-    placement, scenery, wall = _place(rng, camera, level, hard, joints,
-                                      (extremes + lift).reshape(-1, 3), keep_clear, sensor,
-                                      distance)
+    placement, scenery, wall = place(rng, camera, level, hard, joints,
+                                     (extremes + lift).reshape(-1, 3), keep_clear, sensor,
+                                     distance)
     rotation, translation = placement.rotation, placement.translation
     meta = _meta(subject.height, shape.build(), category, hard, placement, wall)
     meta.update(shape_coefficients=shape.coefficients,
@@ -171,16 +173,16 @@ def _draw_smooth_scene(rng, camera, level, held_out=False, sensor="kinect_v2", d
             placement.to_camera(joints), meta, angles)
 
 
-def _draw_pose(rng, level, held_out):
+def draw_pose(rng, level, held_out):
     """Hard flag, subject, pose and body-frame skeleton of one sample."""
-    hard = bool(rng.random() < _hard_share(level))
+    hard = bool(rng.random() < hard_share(level))
     subject = sample_subject(rng, held_out)
     category, angles = sample_pose(rng, hard)
     joints, frames = forward_kinematics(angles, subject.height)
     return hard, subject, category, angles, joints, frames
 
 
-def _place(rng, camera, level, hard, joints, extremes, keep_clear, sensor, distance):
+def place(rng, camera, level, hard, joints, extremes, keep_clear, sensor, distance):
     """Camera placement (keeping joints and extreme points in view) and scenery
     (clutter keeping clear of ``keep_clear``), all body-frame points."""
     placement = sample_placement(rng, camera, np.concatenate([joints, extremes]), level, hard,
@@ -196,7 +198,7 @@ def _meta(height, build, category, hard, placement, wall):
                 camera_roll=placement.roll, wall_distance=wall)
 
 
-def _visibility(camera, scene, world, uvz, depth, labels, owner):
+def visibility(camera, scene, world, uvz, depth, labels, owner):
     """Which joints the camera sees (see ``info["visible"]``), (19,) bool."""
     row, col, hit = _joint_pixels(camera, uvz, labels)
     hit = np.where(hit, owner[row, col], -1)
@@ -247,7 +249,7 @@ def _render_sample(seed, camera, level, held_out=False, sensor="kinect_v2", dist
         scene, world, meta, angles = _draw_scene(rng, camera, level, held_out, sensor, distance)
         depth, labels, owner = render(camera, scene)
         uvz = camera.to_image(world)
-        visible = _visibility(camera, scene, world, uvz, depth, labels, owner)
+        visible = visibility(camera, scene, world, uvz, depth, labels, owner)
     noisy = sensor_noise(depth, camera, rng, sensor_model(sensor, level, rng, camera))
     return noisy, uvz, world, visible, labels, meta, angles
 
@@ -413,11 +415,11 @@ def make_depth_poses(n_samples=100, *, image_shape=(212, 256), camera=None,
     ((4, 212, 256), (4, 19, 3))
     """
     check_positive(n_samples, "n_samples", integer=True)
-    camera = _check_camera(camera, image_shape)
-    level = _check_difficulty(difficulty)
-    held_out = _check_bodies(bodies)
-    smooth = _check_body_model(body_model)
-    sensor, distance = _check_sensor(sensor, distance)
+    camera = check_camera(camera, image_shape)
+    level = check_difficulty(difficulty)
+    held_out = check_bodies(bodies)
+    smooth = check_body_model(body_model)
+    sensor, distance = check_sensor(sensor, distance)
     return render_samples(sample_seeds(n_samples, random_state), camera, level,
                           held_out=held_out, smooth=smooth, sensor=sensor, distance=distance,
                           return_info=return_info, n_jobs=n_jobs)
