@@ -14,10 +14,12 @@ demand, and estimators accept them in place of ``X``: :class:`ArrayDataset`
 from .base import ArrayDataset, DepthDataset
 from .disk import NpyDataset, render_dataset, save_dataset
 from .loaders import K2HPD_FILE_ORDER, ITOPDataset, K2HPDDataset, load_itop, load_k2hpd
+from .scenes import make_depth_sequences, make_multi_person_poses
 from .synthetic import make_depth_poses
 from .unseen import make_unseen_depth_poses
 
-__all__ = ["make_depth_poses", "make_unseen_depth_poses", "load_k2hpd", "load_itop",
+__all__ = ["make_depth_poses", "make_multi_person_poses", "make_depth_sequences",
+           "make_unseen_depth_poses", "load_k2hpd", "load_itop",
            "K2HPD_FILE_ORDER",
            "DepthDataset", "ArrayDataset", "NpyDataset", "save_dataset", "render_dataset",
            "K2HPDDataset", "ITOPDataset"]

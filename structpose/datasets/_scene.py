@@ -13,7 +13,7 @@ import numpy as np
 
 from ._render import Primitives
 
-__all__ = ["Placement", "check_distance", "sample_placement", "sample_scenery"]
+__all__ = ["Placement", "check_distance", "sample_layout", "sample_placement", "sample_scenery"]
 
 # Body frame -> level camera frame for a subject facing the camera: the
 # subject's left is the image's right, up is -y, forward is towards the camera.
@@ -22,6 +22,9 @@ _IN_VIEW_MARGIN = 2.0    # pixels
 _DEPTH_MARGIN = 0.1      # metres inside the sensor's range: room for the noise
 _BODY_DEPTH = 0.5        # metres: room left behind the hip for the body by the default distances
 _MAX_TRIES = 60
+_LAYOUT_TRIES = 30
+_PERSONAL_SPACE = 0.5    # metres between two people's hip centres on the floor plan
+_CONTACT = 0.2           # metres between any two joints of two people on the floor plan
 
 
 def _rot(axis, deg):
@@ -144,10 +147,7 @@ def sample_placement(rng, camera, keep_in_view, difficulty, hard, depth_range, d
     else:
         near, far = distance
     half_fov = np.degrees(np.arctan(0.5 * camera.width / camera.fx))
-    if hard and rng.random() < 0.6:
-        yaw = rng.uniform(-180.0, 180.0)
-    else:
-        yaw = rng.uniform(-1.0, 1.0) * (20.0 + 25.0 * d)
+    yaw = _person_yaw(rng, d, hard)
     body_to_level = _FACING_CAMERA @ _rot(1, yaw)
     for attempt in range(_MAX_TRIES):
         low = near + (far - near) * attempt / _MAX_TRIES
@@ -168,6 +168,87 @@ def sample_placement(rng, camera, keep_in_view, difficulty, hard, depth_range, d
         if distance is not None and points[:, 2].max() > depth_range[1] - _DEPTH_MARGIN:
             far = horizontal
     return placement
+
+
+def _person_yaw(rng, difficulty, hard):
+    """A subject's turn from facing the camera (degrees): any yaw for some hard samples."""
+    if hard and rng.random() < 0.6:
+        return rng.uniform(-180.0, 180.0)
+    return rng.uniform(-1.0, 1.0) * (20.0 + 25.0 * difficulty)
+
+
+def sample_layout(rng, skeletons, difficulty, hard):
+    """Where several subjects stand relative to each other on the floor.
+
+    The first stands at the origin; each further one beside a subject
+    already placed (0.6-1.3 m to its left or right, up to 0.5 m nearer or
+    farther) or, in 30 % of draws, behind one (0.8-1.6 m farther from the
+    camera, up to 0.5 m aside), so that people occlude each other. Each
+    subject gets its own yaw. A position is redrawn (at most 30 times, then
+    the subject is left out) until its hip centre keeps 0.5 m and each of
+    its joints 0.2 m from everyone's on the floor plan: bodies never
+    interpenetrate.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    skeletons : list of ndarray of shape (n_joints, 3)
+        Body-frame joints of each subject (metres, hip centre at joint 4
+        above the origin).
+    difficulty : float in [0, 1]
+        Widens the yaw range, as in :func:`sample_placement`.
+    hard : list of bool
+        Per subject: may be turned to any yaw.
+
+    Returns
+    -------
+    rotations : list of ndarray of shape (3, 3)
+    offsets : list of ndarray of shape (3,)
+        Per subject placed (in order; a subject left out is None in both),
+        the body-frame rotation about the vertical and floor offset that
+        place it in the group's frame (the first subject's body frame, its
+        origin moved under the group's hip centres).
+    yaws : list of float or None
+        Degrees, relative to the group's frame.
+    """
+    placed = []        # floor plans (n_joints, 2) of the placed subjects
+    rotations, offsets, yaws = [], [], []
+    for k, (joints, is_hard) in enumerate(zip(skeletons, hard)):
+        yaw = _person_yaw(rng, difficulty, is_hard) if k else 0.0
+        rotation = _rot(1, yaw)
+        plan = (joints @ rotation.T)[:, [0, 2]]
+        hip = plan[4]
+        offset = None
+        for _ in range(_LAYOUT_TRIES if k else 1):
+            if not k:
+                offset = np.zeros(2)
+                break
+            anchor = placed[rng.integers(len(placed))][4]
+            if rng.random() < 0.3:
+                step = np.array([rng.uniform(-0.5, 0.5), -rng.uniform(0.8, 1.6)])
+            else:
+                step = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(0.6, 1.3),
+                                 rng.uniform(-0.5, 0.5)])
+            candidate = anchor + step - hip
+            moved = plan + candidate
+            if all(np.linalg.norm(moved[4] - other[4]) >= _PERSONAL_SPACE
+                   and np.linalg.norm(moved[:, None] - other[None], axis=-1).min() >= _CONTACT
+                   for other in placed):
+                offset = candidate
+                break
+        if offset is None:
+            rotations.append(None)
+            offsets.append(None)
+            yaws.append(None)
+            continue
+        placed.append(plan + offset)
+        rotations.append(rotation)
+        offsets.append(offset)
+        yaws.append(float(yaw))
+    centre = np.mean([plan[4] for plan in placed], axis=0)
+    offsets = [None if o is None else np.array([o[0] - centre[0], 0.0, o[1] - centre[1]])
+               for o in offsets]
+    return rotations, offsets, yaws
 
 
 def _floor_box(rng, x, z, height):
