@@ -37,8 +37,8 @@ from .skeleton import K2HGD, Skeleton
 from .utils.chunking import IMAGE_CHUNK, chunk_slices
 from .utils.progress import progress
 from .utils.validation import (RANDOM_STATE, VERBOSE, InstanceOf, Interval, Options,
-                               check_consistent_samples, check_depth_images, check_joints,
-                               validate_params)
+                               check_bool, check_consistent_samples, check_depth_images,
+                               check_joints, validate_params)
 
 __all__ = ["gaussian_heatmaps", "augment", "person_centres", "crop_views", "draw_views",
            "corrupt_depth", "recalibrate_batch_norm", "PartProposer", "MAX_CANDIDATES"]
@@ -640,21 +640,26 @@ class PartProposer(TransformerMixin, BaseEstimator):
                          heatmaps=None if kept is None else np.concatenate(kept),
                          heatmap_grid=grid)
 
-    def predict(self, X):
+    def predict(self, X, return_confidence=False):
         """The FCN's pose estimate: sub-pixel heat-map maxima.
 
         Parameters
         ----------
         X : array-like of shape (n_samples, height, width) or DepthDataset
             Depth images in metres; a dataset is read in chunks.
+        return_confidence : bool, default=False
+            Also return each joint's confidence.
 
         Returns
         -------
         joints : ndarray of shape (n_samples, n_parts, 3)
             ``(u, v, depth)``: pixels, metres (depth read robustly around the
             rounded maximum).
+        confidence : ndarray of shape (n_samples, n_parts), only when ``return_confidence``
+            The heat-map value at each joint (bilinear).
         """
-        peaks = []
+        check_bool(return_confidence, "return_confidence")
+        peaks, confidence = [], []
         for images in image_chunks(X, self._check_X):
             start = 0
             for maps in self._heatmap_chunks(images):
@@ -662,7 +667,12 @@ class PartProposer(TransformerMixin, BaseEstimator):
                 uv = peak_positions(maps, self.network_.grid)
                 z = read_depth(depth, uv, image_median(depth))
                 peaks.append(np.concatenate([uv, z[..., None]], axis=-1))
+                if return_confidence:
+                    confidence.append(sample_heatmaps(maps, uv[:, :, None],
+                                                      self.network_.grid)[..., 0])
                 start += len(maps)
+        if return_confidence:
+            return np.concatenate(peaks), np.concatenate(confidence)
         return np.concatenate(peaks)
 
     def __getstate__(self):

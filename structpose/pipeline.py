@@ -25,6 +25,7 @@ from .datasets.base import (
     training_subset,
 )
 from .ensemble import StructuredBagging, subset_union
+from .heatmaps import sample_heatmaps
 from .metrics import PAPER_THRESHOLDS, average_pdj_score
 from .pictorial_svm import PictorialStructureSVM
 from .utils.chunking import PREDICT_CHUNK
@@ -36,6 +37,7 @@ from .utils.validation import (
     HasMethods,
     InstanceOf,
     Interval,
+    check_bool,
     check_depth_images,
     validate_params,
 )
@@ -306,7 +308,7 @@ class StructPose(BaseEstimator):
         self.image_shape_ = tuple(data.image_shape)
         return self
 
-    def predict(self, X):
+    def predict(self, X, return_confidence=False):
         """Joints of each image.
 
         Works in chunks of :data:`~structpose.utils.chunking.PREDICT_CHUNK`
@@ -317,11 +319,16 @@ class StructPose(BaseEstimator):
         ----------
         X : array-like of shape (n_samples, height, width) or DepthDataset
             Depth images, metres.
+        return_confidence : bool, default=False
+            Also return each joint's confidence.
 
         Returns
         -------
         joints : ndarray of shape (n_samples, n_parts, 3)
             ``(u, v, depth)``: pixels and metres.
+        confidence : ndarray of shape (n_samples, n_parts), only when ``return_confidence``
+            The FCN's heat-map value at each predicted joint (bilinear; about 1
+            at a confident part, about 0 where the FCN sees none).
         """
         from .utils.progress import progress
 
@@ -329,17 +336,26 @@ class StructPose(BaseEstimator):
         if X is None or isinstance(X, (str, bytes)):
             raise TypeError(f"X must be depth images (n_samples, height, width) in metres or a "
                             f"DepthDataset, got {type(X).__name__}")
+        check_bool(return_confidence, "return_confidence")
         chunks = progress(image_chunks(X, self._check_X), verbose=self.verbose,
                           desc="StructPose.predict", total=-(-len(X) // PREDICT_CHUNK))
-        return np.concatenate([self._predict_chunk(images) for images in chunks])
+        results = [self._predict_chunk(images, return_confidence) for images in chunks]
+        if not return_confidence:
+            return np.concatenate(results)
+        return tuple(np.concatenate(parts) for parts in zip(*results))
 
-    def _predict_chunk(self, X):
+    def _predict_chunk(self, X, return_confidence=False):
         proposals, joints = self.proposer_.transform(X), None
         for r, structure in enumerate(self.round_structures_):
             if r:
                 proposals = self.proposer_.transform(X, centres=joints)
             joints = structure.predict(self.appearance_.transform(proposals))
-        return joints
+        if not return_confidence:
+            return joints
+        heatmaps = (self.proposer_.predict_heatmaps(X) if proposals.heatmaps is None
+                    else proposals.heatmaps)
+        return joints, sample_heatmaps(heatmaps, joints[:, :, None, :2],
+                                       proposals.heatmap_grid)[..., 0]
 
     def score(self, X, y=None):
         """Mean PDJ over the paper's thresholds (0.05, 0.10, 0.15, 0.20).
