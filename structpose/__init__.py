@@ -12,7 +12,7 @@ from .skeleton import ITOP, K2HGD, Skeleton  # noqa: E402
 _LAZY = {"StructPose": "pipeline", "PictorialStructureSVM": "pictorial_svm",
          "StructuredBagging": "ensemble", "PartProposer": "fcn", "PartAppearance": "appearance",
          "Proposals": "proposals", "save": "model_io", "load": "model_io",
-         "load_pretrained": "pretrained"}
+         "load_pretrained": "pretrained", "MultiPersonPose": "multi_person"}
 
 __all__ = ["__version__", "Skeleton", "K2HGD", "ITOP", "DepthCamera", "KINECT_V2",
            "KINECT_V2_HALF", "ITOP_CAMERA"] + sorted(_LAZY)
