@@ -13,6 +13,8 @@ import signal
 import sys
 import threading
 
+import numpy as np
+
 from . import __version__
 
 __all__ = ["main"]
@@ -473,6 +475,15 @@ def _add_predict(subparsers):
                         "(sorted by name) or one .npy of shape (T, H, W) in metres")
     p.add_argument("--batch-size", type=int, default=32,
                    help="frames predicted together with --stream (default 32)")
+    p.add_argument("--max-people", type=int, default=None, metavar="N",
+                   help="find up to N people per image (structpose.MultiPersonPose with its "
+                        "defaults) and write a list of people with a score each; default: "
+                        "one skeleton per image")
+    p.add_argument("--smooth", action="store_true",
+                   help="with --stream: smooth the joints across frames (structpose.temporal."
+                        "OneEuroFilter with its defaults, at --fps); off by default")
+    p.add_argument("--fps", type=float, default=30.0,
+                   help="frames per second of the stream, for --smooth (default 30)")
     p.add_argument("--out", default=None,
                    help="JSON output path (JSON lines with --stream; default: print)")
     p.add_argument("--overlay", default=None, help="also write a PNG with the skeleton drawn")
@@ -494,6 +505,15 @@ def _run_predict(args):
         raise CLIError("--overlay draws one image; it does not apply with --stream")
     if args.batch_size < 1:
         raise CLIError(f"--batch-size must be at least 1, got {args.batch_size}")
+    if args.max_people is not None and args.max_people < 1:
+        raise CLIError(f"--max-people must be at least 1, got {args.max_people}")
+    if args.smooth and args.stream is None:
+        raise CLIError("--smooth smooths a stream's frames; give --stream FOLDER_OR_NPY")
+    if args.smooth and args.max_people is not None:
+        raise CLIError("--smooth follows one person from frame to frame; it does not apply "
+                       "with --max-people")
+    if not args.fps > 0:
+        raise CLIError(f"--fps must be positive, got {args.fps}")
     # Before any work: a wrong output path must not cost a model load.
     overlay = None if args.overlay is None else figure_path(args.overlay, "--overlay")
     source = {"image": args.image} if args.stream is None else {"--stream": args.stream}
@@ -505,10 +525,64 @@ def _run_predict(args):
             _predict_stream(args)
 
 
+_UNITS = {"u": "pixels", "v": "pixels", "depth": "metres"}
+
+
+def _joint_record(joints, skeleton):
+    return {n: dict(zip("uv", map(float, j[:2])), depth=float(j[2]))
+            for n, j in zip(skeleton.names, joints)}
+
+
 def _pose_record(name, joints, skeleton):
-    return {"image": name, "units": {"u": "pixels", "v": "pixels", "depth": "metres"},
-            "joints": {n: dict(zip("uv", map(float, j[:2])), depth=float(j[2]))
-                       for n, j in zip(skeleton.names, joints)}}
+    return {"image": name, "units": _UNITS, "joints": _joint_record(joints, skeleton)}
+
+
+def _people_record(name, joints, scores, skeleton):
+    """Every person found, best first; ``joints`` (max_people, n_joints, 3), absent rows NaN."""
+    found = ~np.isnan(scores)
+    return {"image": name, "units": _UNITS,
+            "people": [{"score": float(score), "joints": _joint_record(person, skeleton)}
+                       for person, score in zip(joints[found], scores[found])]}
+
+
+def _model_camera(model):
+    """The camera a fitted StructPose's structured stage uses."""
+    structure = model.structure_
+    member = structure.estimators_[0] if hasattr(structure, "estimators_") else structure
+    return member.resolve_camera(model.image_shape_)
+
+
+class _Predictor:
+    """The model's predictions as JSON records: one skeleton, up to ``max_people``, or one
+    skeleton smoothed across the batches of a stream (``smooth_fps``)."""
+
+    def __init__(self, model, max_people, smooth_fps=None):
+        self.skeleton = model.proposer_.skeleton
+        self.people = self.filter = None
+        self.model = model
+        if smooth_fps is not None:
+            from .temporal import OneEuroFilter
+
+            self.filter = OneEuroFilter(_model_camera(model), fps=smooth_fps)
+        if max_people is not None:
+            from sklearn.frozen import FrozenEstimator
+
+            from .multi_person import MultiPersonPose
+
+            self.people = MultiPersonPose(FrozenEstimator(model), max_people=max_people,
+                                          skeleton=self.skeleton).fit(None)
+
+    def records(self, names, depths):
+        """JSON-ready records of a batch, and each image's skeletons (n_people, n_joints, 3)."""
+        if self.people is None:
+            joints = self.model.predict(depths)
+            if self.filter is not None:
+                joints = self.filter.update(joints)
+            return ([_pose_record(n, j, self.skeleton) for n, j in zip(names, joints)],
+                    [j[None] for j in joints])
+        joints, scores = self.people.predict(depths, return_scores=True)
+        return ([_people_record(n, j, s, self.skeleton) for n, j, s in zip(names, joints, scores)],
+                [j[~np.isnan(s)] for j, s in zip(joints, scores)])
 
 
 def _predict(args, overlay):
@@ -517,11 +591,10 @@ def _predict(args, overlay):
 
     from .utils.io import atomic_write
 
-    model = load_model(args.model)
+    predictor = _Predictor(load_model(args.model), args.max_people)
     depth = read_depth_file(args.image, args.depth_scale)
-    joints = model.predict(depth[None])[0]
-    skeleton = model.proposer_.skeleton
-    text = json.dumps(_pose_record(args.image, joints, skeleton), indent=2)
+    (record,), (skeletons,) = predictor.records([args.image], depth[None])
+    text = json.dumps(record, indent=2)
     if args.out:
         atomic_write(args.out, lambda tmp: Path(tmp).write_text(text + "\n"))
         print(f"wrote {args.out}")
@@ -530,7 +603,12 @@ def _predict(args, overlay):
     if overlay:
         from .plotting import plot_pose
 
-        ax = plot_pose(depth, joints, skeleton)
+        # nobody found: the depth image alone (NaN joints draw nothing)
+        first = skeletons[0] if len(skeletons) else np.full((predictor.skeleton.n_joints, 2),
+                                                             np.nan)
+        ax = plot_pose(depth, first, predictor.skeleton)
+        for joints in skeletons[1:]:
+            plot_pose(depth, joints, predictor.skeleton, ax=ax, show_depth=False)
         atomic_write(overlay, lambda tmp: ax.figure.savefig(tmp, dpi=100, bbox_inches="tight"))
         print(f"wrote {overlay}")
 
@@ -541,8 +619,6 @@ def _predict_stream(args):
     import json
     import time
 
-    import numpy as np
-
     from .datasets.sources import depth_stream
     from .utils.io import atomic_write
 
@@ -550,8 +626,8 @@ def _predict_stream(args):
         n_frames, frames = depth_stream(args.stream, args.depth_scale)
     except ValueError as exc:
         raise _cli_words(exc) from None
-    model = load_model(args.model)
-    skeleton = model.proposer_.skeleton
+    predictor = _Predictor(load_model(args.model), args.max_people,
+                           args.fps if args.smooth else None)
 
     def records():
         while True:
@@ -562,8 +638,8 @@ def _predict_stream(args):
             if not batch:
                 return
             names, depths = zip(*batch)
-            for name, joints in zip(names, model.predict(np.stack(depths))):
-                yield json.dumps(_pose_record(name, joints, skeleton))
+            for record in predictor.records(names, np.stack(depths))[0]:
+                yield json.dumps(record)
 
     start = time.perf_counter()
     if args.out:
