@@ -124,8 +124,18 @@ class HeatmapFCN(nn.Module):
         reference : torch.Tensor of shape (batch,)
             Metres.
         """
-        mean, has_depth = self._pooled(depth)
-        return torch.where(has_depth, mean, torch.nan).flatten(1).nanmedian(dim=1).values
+        return self._lower_median(*self._pooled(depth))
+
+    @staticmethod
+    def _lower_median(mean, has_depth):
+        """``nanmedian`` of the valid block means (the lower middle value), NaN if none.
+
+        By a sort rather than ``torch.nanmedian``, which ONNX cannot express.
+        """
+        values = torch.where(has_depth, mean, torch.inf).flatten(1).sort(dim=1).values
+        count = has_depth.flatten(1).sum(dim=1)
+        middle = ((count - 1).clamp_min(0) // 2)[:, None]
+        return torch.where(count > 0, values.gather(1, middle)[:, 0], torch.nan)
 
     def normalize(self, depth, reference=None):
         """Network input from depth: (batch, 1, H, W) metres -> (batch, 2, H//2, W//2).
@@ -137,7 +147,7 @@ class HeatmapFCN(nn.Module):
         """
         mean, has_depth = self._pooled(depth)
         if reference is None:
-            reference = torch.where(has_depth, mean, torch.nan).flatten(1).nanmedian(dim=1).values
+            reference = self._lower_median(mean, has_depth)
         relative = ((mean - reference[:, None, None, None]) / self.depth_scale).clamp(-3, 3)
         return torch.cat([torch.where(has_depth, relative, 0.0), has_depth.to(depth.dtype)], 1)
 
