@@ -35,7 +35,8 @@ from .proposals import check_proposals, read_depth
 from .utils.chunking import IMAGE_CHUNK, PATCH_CHUNK, chunk_slices
 from .utils.progress import progress
 from .utils.validation import (RANDOM_STATE, VERBOSE, InstanceOf, Interval, Options,
-                               check_consistent_samples, check_joints, validate_params)
+                               check_consistent_samples, check_joints, check_runtime,
+                               validate_params)
 
 __all__ = ["extract_patches", "normalize_patches", "box_iou", "PartAppearance"]
 
@@ -415,12 +416,20 @@ class PartAppearance(TransformerMixin, BaseEstimator):
                                + ["match_sum"])
         return self
 
-    def match_probabilities(self, proposals):
+    def match_probabilities(self, proposals, runtime=None):
         """Match probability of every candidate with every template of its part.
 
         Parameters
         ----------
         proposals : Proposals
+        runtime : object, default=None
+            Runs the two-tower network instead of the fitted torch network:
+            ``embed(patches)`` maps float32 patches (m, 1, S, S) to the
+            tower's embeddings (m, n_features, h, w), ``match(candidates,
+            templates)`` embeddings (n, n_parts, m, n_features) and (n_parts,
+            T, n_features) to probabilities (n, n_parts, m, T), on CPU torch
+            tensors (e.g. :class:`structpose.export.OnnxRuntime`). None: the
+            network.
 
         Returns
         -------
@@ -435,11 +444,15 @@ class PartAppearance(TransformerMixin, BaseEstimator):
         n, _, n_candidates = proposals.shape
         window, step = proposals.window, proposals.spacing // 2
         region = self.patch_size + (window - 1) * proposals.spacing
-        device = resolve_device(self.device)
-        network = to_device(self.network_, device)
+        if runtime is None:
+            device = resolve_device(self.device)
+            network = to_device(self.network_, device)
+            match = network.match_probability
+        else:
+            device, match = torch.device("cpu"), check_runtime(runtime).match
         out = np.empty((n, k, n_candidates, n_templates), np.float32)
         with torch.inference_mode():
-            tower = network.inference_tower()
+            tower = network.inference_tower() if runtime is None else runtime.embed
 
             def embed(patches):
                 batch = torch.from_numpy(patches[:, None]).to(device)
@@ -462,15 +475,17 @@ class PartAppearance(TransformerMixin, BaseEstimator):
                 # Dense embeddings sit every 2 px; the candidates every `spacing` px.
                 emb = embed(patches)[:, :, ::step, ::step].flatten(2).transpose(1, 2)
                 emb = emb.reshape(stop - start, k, n_candidates, -1)
-                out[start:stop] = network.match_probability(emb, template_emb).cpu().numpy()
+                out[start:stop] = match(emb, template_emb).cpu().numpy()
         return out
 
-    def transform(self, proposals):
+    def transform(self, proposals, runtime=None):
         """Proposals with unary features added.
 
         Parameters
         ----------
         proposals : Proposals
+        runtime : object, default=None
+            Runs the network instead of the fitted one (see :meth:`match_probabilities`).
 
         Returns
         -------
@@ -479,7 +494,7 @@ class PartAppearance(TransformerMixin, BaseEstimator):
             ``(n_samples, n_parts, n_candidates, n_templates + 2)`` laid out as
             ``[heat, match_0 .. match_{T-1}, match_sum]``.
         """
-        match = self.match_probabilities(proposals)
+        match = self.match_probabilities(proposals, runtime)
         # float32: the network's precision; float64 would double the largest array
         features = np.concatenate([proposals.heat[..., None].astype(np.float32), match,
                                    match.sum(-1, keepdims=True)], axis=-1)

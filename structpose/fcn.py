@@ -26,9 +26,9 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
-from ._torch import (PRECISIONS, Replicas, cpu_state, fold_batch_norm, mixed_precision,
-                     read_batches, resolve_device, resolve_precision, seeded, to_device,
-                     train_network)
+from ._torch import (PRECISIONS, Replicas, cpu_state, fold_batch_norm,
+                     mixed_precision, read_batches, resolve_device, resolve_precision, seeded,
+                     to_device, train_network)
 from .datasets.base import DepthDataset, as_dataset, image_chunks
 from .heatmaps import FCN_GRID, heatmap_peaks, mirror_heatmaps, peak_positions, sample_heatmaps
 from .networks import HeatmapFCN
@@ -38,7 +38,7 @@ from .utils.chunking import IMAGE_CHUNK, chunk_slices
 from .utils.progress import progress
 from .utils.validation import (RANDOM_STATE, VERBOSE, InstanceOf, Interval, Options,
                                check_bool, check_consistent_samples, check_depth_images,
-                               check_joints, validate_params)
+                               check_joints, check_runtime, validate_params)
 
 __all__ = ["gaussian_heatmaps", "augment", "person_centres", "crop_views", "draw_views",
            "corrupt_depth", "recalibrate_batch_norm", "PartProposer", "MAX_CANDIDATES"]
@@ -542,13 +542,18 @@ class PartProposer(TransformerMixin, BaseEstimator):
         self._check_window(X.shape[1:])
         return X
 
-    def predict_heatmaps(self, X):
+    def predict_heatmaps(self, X, runtime=None):
         """Heat maps of the trained FCN.
 
         Parameters
         ----------
         X : array-like of shape (n_samples, height, width) or DepthDataset
             Depth images in metres (a dataset is read whole).
+        runtime : object, default=None
+            Runs the FCN instead of the fitted torch network: its
+            ``heatmaps(depth)`` maps a float32 tensor (batch, 1, height,
+            width) in metres to the heat maps (batch, n_parts, h, w), e.g.
+            :class:`structpose.export.OnnxRuntime`. None: the network.
 
         Returns
         -------
@@ -557,11 +562,14 @@ class PartProposer(TransformerMixin, BaseEstimator):
             ``flip_test``.
         """
         X = self._check_X(X)
-        return np.concatenate(list(self._heatmap_chunks(X)))
+        return np.concatenate(list(self._heatmap_chunks(X, runtime)))
 
-    def _heatmap_chunks(self, X):
-        device = resolve_device(self.device)
-        network = fold_batch_norm(to_device(self.network_, device))
+    def _heatmap_chunks(self, X, runtime=None):
+        if runtime is None:
+            device = resolve_device(self.device)
+            network = fold_batch_norm(to_device(self.network_, device))
+        else:
+            device, network = torch.device("cpu"), check_runtime(runtime).heatmaps
         width = X.shape[-1]
         with torch.inference_mode():
             for rows in chunk_slices(len(X), IMAGE_CHUNK):
@@ -571,10 +579,10 @@ class PartProposer(TransformerMixin, BaseEstimator):
                     # Two passes rather than one of a doubled batch: same peak memory.
                     mirrored = network(batch.flip(-1)).float().cpu().numpy()
                     heat = 0.5 * (heat + mirror_heatmaps(
-                        mirrored, width, self.skeleton.flip_permutation, grid=network.grid))
+                        mirrored, width, self.skeleton.flip_permutation, grid=self.network_.grid))
                 yield heat
 
-    def transform(self, X, centres=None):
+    def transform(self, X, centres=None, runtime=None):
         """Candidate grids, heat scores and depths for each part.
 
         Parameters
@@ -589,6 +597,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
             ``(u, v[, depth])`` around which to centre each part's first
             window instead of its heat-map maximum (e.g. a structured
             estimate, for a cascade of rounds); pixels.
+        runtime : object, default=None
+            Runs the FCN instead of the fitted network (see :meth:`predict_heatmaps`).
 
         Returns
         -------
@@ -611,7 +621,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         peaks = np.empty((n, k, 3))
         kept = [] if self.keep_heatmaps else None
         start = 0
-        for maps in progress(self._heatmap_chunks(X), verbose=self.verbose,
+        for maps in progress(self._heatmap_chunks(X, runtime), verbose=self.verbose,
                              desc="PartProposer.transform", total=-(-n // IMAGE_CHUNK)):
             stop = start + len(maps)
             depth = X[start:stop]
@@ -640,7 +650,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
                          heatmaps=None if kept is None else np.concatenate(kept),
                          heatmap_grid=grid)
 
-    def predict(self, X, return_confidence=False):
+    def predict(self, X, return_confidence=False, runtime=None):
         """The FCN's pose estimate: sub-pixel heat-map maxima.
 
         Parameters
@@ -649,6 +659,8 @@ class PartProposer(TransformerMixin, BaseEstimator):
             Depth images in metres; a dataset is read in chunks.
         return_confidence : bool, default=False
             Also return each joint's confidence.
+        runtime : object, default=None
+            Runs the FCN instead of the fitted network (see :meth:`predict_heatmaps`).
 
         Returns
         -------
@@ -662,7 +674,7 @@ class PartProposer(TransformerMixin, BaseEstimator):
         peaks, confidence = [], []
         for images in image_chunks(X, self._check_X):
             start = 0
-            for maps in self._heatmap_chunks(images):
+            for maps in self._heatmap_chunks(images, runtime):
                 depth = images[start:start + len(maps)]
                 uv = peak_positions(maps, self.network_.grid)
                 z = read_depth(depth, uv, image_median(depth))

@@ -39,6 +39,7 @@ from .utils.validation import (
     Interval,
     check_bool,
     check_depth_images,
+    check_runtime,
     validate_params,
 )
 
@@ -308,7 +309,7 @@ class StructPose(BaseEstimator):
         self.image_shape_ = tuple(data.image_shape)
         return self
 
-    def predict(self, X, return_confidence=False):
+    def predict(self, X, return_confidence=False, runtime=None):
         """Joints of each image.
 
         Works in chunks of :data:`~structpose.utils.chunking.PREDICT_CHUNK`
@@ -321,6 +322,14 @@ class StructPose(BaseEstimator):
             Depth images, metres.
         return_confidence : bool, default=False
             Also return each joint's confidence.
+        runtime : object, default=None
+            Runs both networks instead of the fitted torch ones, e.g. an
+            :class:`~structpose.export.OnnxRuntime` of exported ONNX files
+            (see :meth:`PartProposer.predict_heatmaps
+            <structpose.fcn.PartProposer.predict_heatmaps>` and
+            :meth:`PartAppearance.match_probabilities
+            <structpose.appearance.PartAppearance.match_probabilities>`); the
+            structured stage is NumPy either way. None: the networks.
 
         Returns
         -------
@@ -337,23 +346,25 @@ class StructPose(BaseEstimator):
             raise TypeError(f"X must be depth images (n_samples, height, width) in metres or a "
                             f"DepthDataset, got {type(X).__name__}")
         check_bool(return_confidence, "return_confidence")
+        if runtime is not None:
+            check_runtime(runtime)
         chunks = progress(image_chunks(X, self._check_X), verbose=self.verbose,
                           desc="StructPose.predict", total=-(-len(X) // PREDICT_CHUNK))
-        results = [self._predict_chunk(images, return_confidence) for images in chunks]
+        results = [self._predict_chunk(images, return_confidence, runtime) for images in chunks]
         if not return_confidence:
             return np.concatenate(results)
         return tuple(np.concatenate(parts) for parts in zip(*results))
 
-    def _predict_chunk(self, X, return_confidence=False):
-        proposals, joints = self.proposer_.transform(X), None
+    def _predict_chunk(self, X, return_confidence=False, runtime=None):
+        proposals, joints = self.proposer_.transform(X, runtime=runtime), None
         for r, structure in enumerate(self.round_structures_):
             if r:
-                proposals = self.proposer_.transform(X, centres=joints)
-            joints = structure.predict(self.appearance_.transform(proposals))
+                proposals = self.proposer_.transform(X, centres=joints, runtime=runtime)
+            joints = structure.predict(self.appearance_.transform(proposals, runtime=runtime))
         if not return_confidence:
             return joints
-        heatmaps = (self.proposer_.predict_heatmaps(X) if proposals.heatmaps is None
-                    else proposals.heatmaps)
+        heatmaps = (self.proposer_.predict_heatmaps(X, runtime=runtime)
+                    if proposals.heatmaps is None else proposals.heatmaps)
         return joints, sample_heatmaps(heatmaps, joints[:, :, None, :2],
                                        proposals.heatmap_grid)[..., 0]
 

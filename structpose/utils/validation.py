@@ -21,8 +21,7 @@ import numpy as np
 __all__ = ["check_depth_images", "check_joints", "check_consistent_samples",
            "check_positive", "check_choice", "check_bool", "check_joints_against_images",
            "Interval", "Options", "InstanceOf", "HasMethods", "validate_params", "RANDOM_STATE",
-           "N_JOBS",
-           "VERBOSE", "METRIC_DEPTH_RANGE"]
+           "N_JOBS", "VERBOSE", "METRIC_DEPTH_RANGE", "RUNTIME_METHODS", "check_runtime"]
 
 
 METRIC_DEPTH_RANGE = (0.3, 10.0)
@@ -273,6 +272,23 @@ def check_bool(value, name):
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} must be True or False, got {value!r}")
     return bool(value)
+
+
+RUNTIME_METHODS = ("heatmaps", "embed", "match")
+"""What a network runtime offers in place of the fitted torch networks (e.g.
+:class:`structpose.export.OnnxRuntime`): ``heatmaps(depth)`` for the FCN,
+``embed(patches)`` and ``match(candidates, templates)`` for the two-tower
+network, each on and to CPU torch tensors."""
+
+
+def check_runtime(runtime):
+    """``runtime`` checked to offer :data:`RUNTIME_METHODS`; returned."""
+    missing = [name for name in RUNTIME_METHODS if not callable(getattr(runtime, name, None))]
+    if missing:
+        raise TypeError(f"runtime must offer {', '.join(f'{n}()' for n in RUNTIME_METHODS)} "
+                        f"(e.g. structpose.export.OnnxRuntime), got {type(runtime).__name__} "
+                        f"without {', '.join(missing)}")
+    return runtime
 
 
 class Interval:
