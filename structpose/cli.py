@@ -479,6 +479,9 @@ def _add_predict(subparsers):
                    help="find up to N people per image (structpose.MultiPersonPose with its "
                         "defaults) and write a list of people with a score each; default: "
                         "one skeleton per image")
+    p.add_argument("--onnx", default=None, metavar="DIR",
+                   help="run the networks with ONNX Runtime from the files `structpose export` "
+                        "wrote for this model (the onnx extra); default: torch")
     p.add_argument("--smooth", action="store_true",
                    help="with --stream: smooth the joints across frames (structpose.temporal."
                         "OneEuroFilter with its defaults, at --fps); off by default")
@@ -514,11 +517,13 @@ def _run_predict(args):
                        "with --max-people")
     if not args.fps > 0:
         raise CLIError(f"--fps must be positive, got {args.fps}")
+    if args.onnx is not None and args.max_people is not None:
+        raise CLIError("--onnx runs one skeleton per image; it does not apply with --max-people")
     # Before any work: a wrong output path must not cost a model load.
     overlay = None if args.overlay is None else figure_path(args.overlay, "--overlay")
     source = {"image": args.image} if args.stream is None else {"--stream": args.stream}
     with _claim(args, [Output("--out", args.out), Output("--overlay", overlay)],
-                {"--model": _model_file(args.model), **source}):
+                {"--model": _model_file(args.model), "--onnx": args.onnx, **source}):
         if args.stream is None:
             _predict(args, overlay)
         else:
@@ -556,10 +561,14 @@ class _Predictor:
     """The model's predictions as JSON records: one skeleton, up to ``max_people``, or one
     skeleton smoothed across the batches of a stream (``smooth_fps``)."""
 
-    def __init__(self, model, max_people, smooth_fps=None):
+    def __init__(self, model, max_people, smooth_fps=None, onnx=None):
         self.skeleton = model.proposer_.skeleton
-        self.people = self.filter = None
+        self.people = self.filter = self.runtime = None
         self.model = model
+        if onnx is not None:
+            from .export import OnnxRuntime
+
+            self.runtime = OnnxRuntime(onnx).check_model(model)
         if smooth_fps is not None:
             from .temporal import OneEuroFilter
 
@@ -575,7 +584,8 @@ class _Predictor:
     def records(self, names, depths):
         """JSON-ready records of a batch, and each image's skeletons (n_people, n_joints, 3)."""
         if self.people is None:
-            joints = self.model.predict(depths)
+            joints = (self.model.predict(depths) if self.runtime is None
+                      else self.model.predict(depths, runtime=self.runtime))
             if self.filter is not None:
                 joints = self.filter.update(joints)
             return ([_pose_record(n, j, self.skeleton) for n, j in zip(names, joints)],
@@ -591,7 +601,7 @@ def _predict(args, overlay):
 
     from .utils.io import atomic_write
 
-    predictor = _Predictor(load_model(args.model), args.max_people)
+    predictor = _Predictor(load_model(args.model), args.max_people, onnx=args.onnx)
     depth = read_depth_file(args.image, args.depth_scale)
     (record,), (skeletons,) = predictor.records([args.image], depth[None])
     text = json.dumps(record, indent=2)
@@ -627,7 +637,7 @@ def _predict_stream(args):
     except ValueError as exc:
         raise _cli_words(exc) from None
     predictor = _Predictor(load_model(args.model), args.max_people,
-                           args.fps if args.smooth else None)
+                           args.fps if args.smooth else None, args.onnx)
 
     def records():
         while True:
@@ -654,6 +664,31 @@ def _predict_stream(args):
     seconds = time.perf_counter() - start
     print(f"{n_frames} frames in {seconds:.2f} s: {n_frames / seconds:.1f} frames/s"
           + (f"; wrote {args.out}" if args.out else ""), file=sys.stderr)
+
+
+def _add_export(subparsers):
+    p = subparsers.add_parser(
+        "export", help="write a model's networks as ONNX files",
+        description="Write the two networks of a fitted StructPose (the FCN and the two-tower "
+                    "network, batch norm folded) as ONNX files with a manifest; "
+                    "`structpose predict --onnx DIR` runs them with ONNX Runtime. Needs the "
+                    "onnx extra: pip install \"structpose[onnx]\".")
+    p.add_argument("model", nargs="?", default=None,
+                   help="model file (.structpose); default: the model shipped with structpose")
+    p.add_argument("--onnx", required=True, metavar="DIR", help="folder to write the files to")
+    p.add_argument("--force", action="store_true", help="replace an earlier export in DIR")
+    p.set_defaults(run=_run_export)
+
+
+def _run_export(args):
+    from .export import MANIFEST, ONNX_FILES, export_onnx
+    from .utils.io import Output
+
+    with _claim(args, [Output("--onnx", args.onnx, folder=True,
+                              contents=ONNX_FILES + (MANIFEST,))],
+                {"model": _model_file(args.model)}):
+        folder = export_onnx(load_model(args.model), args.onnx, overwrite=True)
+    print(f"wrote {', '.join(str(folder / name) for name in ONNX_FILES + (MANIFEST,))}")
 
 
 def _claim(args, outputs, inputs=None):
@@ -713,7 +748,8 @@ def build_parser():
     return parser
 
 
-_COMMANDS = [_add_demo, _add_train, _add_evaluate, _add_predict, _add_preview, _add_render]
+_COMMANDS = [_add_demo, _add_train, _add_evaluate, _add_predict, _add_export, _add_preview,
+             _add_render]
 
 
 def main(argv=None):
