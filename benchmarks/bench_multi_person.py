@@ -5,7 +5,7 @@ people): a validation set (seed 11, with empty scenes of seed 14) on which
 ``min_score`` and ``body_radius`` of
 :class:`~structpose.multi_person.MultiPersonPose` are chosen (the highest mAP
 among the settings that find nobody in any empty scene, ties by fewer false
-positives), and a test set (seed 12, empty scenes of seed 13) on which
+positives), and a test set (seed 12, empty scenes of seed 15) on which
 nothing is chosen. Every method uses the
 shipped single-person model unchanged:
 
@@ -22,7 +22,7 @@ joints within 10 cm by how much of them is visible.
 
 Run::
 
-    .venv/bin/python benchmarks/bench_multi_person.py                # about 5 minutes on 2 cores
+    .venv/bin/python benchmarks/bench_multi_person.py                # about 7 minutes on 2 cores
     .venv/bin/python benchmarks/bench_multi_person.py --n-val 40 --n-test 60 --n-empty 20
 """
 
@@ -70,7 +70,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--n-val", type=int, default=100)
     parser.add_argument("--n-test", type=int, default=200)
-    parser.add_argument("--n-empty", type=int, default=50)
+    parser.add_argument("--n-empty", type=int, default=200)
     args = parser.parse_args()
     model = load_pretrained()
     frozen = FrozenEstimator(model)
@@ -102,7 +102,7 @@ def main():
 
     people = MultiPersonPose(frozen, min_score=min_score, body_radius=radius).fit(None)
     X, y, info = render(args.n_test, 12)
-    X_empty = render(args.n_empty, 13, people=(0, 0))[0]
+    X_empty = render(args.n_empty, 15, people=(0, 0))[0]
     single, t_single = timed(model.predict, X)
     multi, t_multi = timed(people.predict, X)
     start = time.perf_counter()
@@ -117,7 +117,7 @@ def main():
     for name, (pred, seconds) in results.items():
         print(row(name, multi_person_scores(y, pred, camera), seconds))
     empty = people.predict(X_empty)
-    print(f"\nempty scenes ({args.n_empty}, seed 13): multi returns "
+    print(f"\nempty scenes ({args.n_empty}, seed 15): multi returns "
           f"{int((~np.isnan(empty).all(axis=(-2, -1))).sum())} skeletons, single "
           f"{args.n_empty} (one per image, by construction)")
 

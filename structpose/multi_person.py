@@ -132,7 +132,7 @@ class MultiPersonPose(BaseEstimator):
         The single-person estimator; None: ``StructPose()``.
     max_people : int, default=3
         The most skeletons returned per image, in 1..64.
-    min_score : float, default=0.1
+    min_score : float, default=0.15
         A skeleton whose mean joint confidence is below this ends its frame
         (in [0, 1]). With ``body_radius``, the best of a grid on rendered
         validation scenes among the settings that find nobody in empty ones
@@ -181,7 +181,7 @@ class MultiPersonPose(BaseEstimator):
         "skeleton": [InstanceOf(Skeleton)],
     }
 
-    def __init__(self, estimator=None, *, max_people=3, min_score=0.1, body_radius=0.15,
+    def __init__(self, estimator=None, *, max_people=3, min_score=0.15, body_radius=0.15,
                  nms_distance=0.15, nms_overlap=0.5, camera=None, skeleton=K2HGD):
         self.estimator = estimator
         self.max_people = max_people
