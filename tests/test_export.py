@@ -37,13 +37,14 @@ def test_a_runtime_without_the_methods_is_refused():
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    """The shipped model's export, written by `structpose export` (one export for the module)."""
     for module in ("onnx", "onnxscript", "onnxruntime"):
         pytest.importorskip(module)
-    from structpose.export import export_onnx
+    from structpose.cli import main
 
-    model = load_pretrained()
-    folder = export_onnx(model, tmp_path_factory.mktemp("onnx") / "export")
-    return model, folder
+    folder = tmp_path_factory.mktemp("onnx") / "export"
+    assert main(["export", "--onnx", str(folder)]) == 0
+    return load_pretrained(), folder
 
 
 @pytest.fixture(scope="module")
@@ -104,10 +105,8 @@ def test_the_manifest_and_its_checks(exported, tmp_path):
 def test_cli_export_and_predict_with_onnx(exported, hard, tmp_path, capsys):
     from structpose.cli import main
 
-    model, _ = exported
+    model, out = exported
     X, _ = hard
-    out = tmp_path / "onnx"
-    assert main(["export", "--onnx", str(out)]) == 0
     assert main(["export", "--onnx", str(out)]) != 0
     assert "--force" in capsys.readouterr().err
     np.save(tmp_path / "frames.npy", X[:3])
