@@ -130,8 +130,16 @@ class HeatmapFCN(nn.Module):
     def _lower_median(mean, has_depth):
         """``nanmedian`` of the valid block means (the lower middle value), NaN if none.
 
-        By a sort rather than ``torch.nanmedian``, which ONNX cannot express.
+        While exporting (ONNX has no ``nanmedian``) by a sort of the same values,
+        otherwise by ``torch.nanmedian``, four times faster.
         """
+        if getattr(torch.compiler, "is_exporting", lambda: False)():
+            return HeatmapFCN._sorted_lower_median(mean, has_depth)
+        return torch.where(has_depth, mean, torch.nan).flatten(1).nanmedian(dim=1).values
+
+    @staticmethod
+    def _sorted_lower_median(mean, has_depth):
+        """:meth:`_lower_median` by a sort, which ONNX can express."""
         values = torch.where(has_depth, mean, torch.inf).flatten(1).sort(dim=1).values
         count = has_depth.flatten(1).sum(dim=1)
         middle = ((count - 1).clamp_min(0) // 2)[:, None]

@@ -12,7 +12,7 @@ from structpose.datasets import make_depth_poses
 from structpose.networks import HeatmapFCN
 
 
-def test_reference_depth_is_torch_nanmedian():
+def test_the_exported_reference_depth_is_torch_nanmedian():
     """The sort-based lower median that ONNX can express equals torch.nanmedian."""
     net = HeatmapFCN()
     generator = torch.Generator().manual_seed(0)
@@ -22,6 +22,8 @@ def test_reference_depth_is_torch_nanmedian():
         depth[0] = 0 if trial % 7 == 0 else depth[0]
         mean, valid = net._pooled(depth)
         expected = torch.where(valid, mean, torch.nan).flatten(1).nanmedian(dim=1).values
+        torch.testing.assert_close(net._sorted_lower_median(mean, valid), expected,
+                                   equal_nan=True, rtol=0, atol=0)
         torch.testing.assert_close(net.reference_depth(depth), expected, equal_nan=True,
                                    rtol=0, atol=0)
 
