@@ -11,6 +11,7 @@ shipped single-person model unchanged:
 
 - ``single``: ``model.predict``, one skeleton per image;
 - ``multi``: ``MultiPersonPose`` with the validation's choice;
+- ``unrefined``: the same with ``refine=False`` (no second look);
 - ``oracle``: given each person's true segmentation (the renderer's person
   map), the image with every other person's pixels erased to no reading,
   predicted once per person.
@@ -22,7 +23,7 @@ joints within 10 cm by how much of them is visible.
 
 Run::
 
-    .venv/bin/python benchmarks/bench_multi_person.py                # about 7 minutes on 2 cores
+    .venv/bin/python benchmarks/bench_multi_person.py                # about 9 minutes on 2 cores
     .venv/bin/python benchmarks/bench_multi_person.py --n-val 40 --n-test 60 --n-empty 20
 """
 
@@ -98,13 +99,18 @@ def main():
     if best is None:
         raise SystemExit("every setting finds somebody in an empty validation scene")
     _, min_score, radius = best
-    print(f"chosen on validation: min_score={min_score}, body_radius={radius}\n")
+    unrefined = MultiPersonPose(frozen, min_score=min_score, body_radius=radius,
+                                refine=False).fit(None)
+    print(f"chosen on validation: min_score={min_score}, body_radius={radius} (mAP "
+          f"{100 * best[0][0]:.1f}; refine=False: "
+          f"{100 * multi_person_scores(y_val, unrefined.predict(X_val), camera)['map']:.1f})\n")
 
     people = MultiPersonPose(frozen, min_score=min_score, body_radius=radius).fit(None)
     X, y, info = render(args.n_test, 12)
     X_empty = render(args.n_empty, 15, people=(0, 0))[0]
     single, t_single = timed(model.predict, X)
     multi, t_multi = timed(people.predict, X)
+    plain, t_plain = timed(unrefined.predict, X)
     start = time.perf_counter()
     perfect = oracle(model, X, info)
     t_oracle = (time.perf_counter() - start) / len(X)
@@ -113,7 +119,7 @@ def main():
     print(f"{'method':<10} {'mAP':>6} {'precision':>9} {'PDJ':>7} {'misses':>6} {'f.pos':>6} "
           f"{'s/image':>8}")
     results = {"single": (single[:, None], t_single), "multi": (multi, t_multi),
-               "oracle": (perfect, t_oracle)}
+               "unrefined": (plain, t_plain), "oracle": (perfect, t_oracle)}
     for name, (pred, seconds) in results.items():
         print(row(name, multi_person_scores(y, pred, camera), seconds))
     empty = people.predict(X_empty)

@@ -17,8 +17,9 @@ is done at prediction time, in rounds:
    reading", so the next round sees the other people.
 
 A frame ends after ``max_people`` kept skeletons or ``max_people + 1``
-rounds (one spare for a suppressed repeat). The skeletons are returned
-highest score first.
+rounds (one spare for a suppressed repeat). With ``refine``, each person of a
+frame with several is then predicted once more with all the others erased.
+The skeletons are returned highest score first.
 """
 
 import numbers
@@ -146,6 +147,12 @@ class MultiPersonPose(BaseEstimator):
     nms_overlap : float, default=0.5
         The share of joints (in (0, 1]) that must count so for a skeleton to
         be a repeat and be dropped.
+    refine : bool, default=True
+        In a frame with several people, predict each once more on the image
+        with every other person found erased, and keep the new skeleton where
+        it scores higher (and repeats nobody): a person found early, while the
+        others were still in the image, gets a second look without them. One
+        more prediction per person; on validation it adds about a point of mAP.
     camera : DepthCamera, default=None
         The images' intrinsics, for the 3-D distances; None:
         :data:`~structpose.camera.KINECT_V2_HALF`.
@@ -177,18 +184,20 @@ class MultiPersonPose(BaseEstimator):
         "body_radius": [Interval(numbers.Real, 0, 1, closed="right")],
         "nms_distance": [Interval(numbers.Real, 0, None, closed="neither")],
         "nms_overlap": [Interval(numbers.Real, 0, 1, closed="right")],
+        "refine": ["boolean"],
         "camera": [None, InstanceOf(DepthCamera)],
         "skeleton": [InstanceOf(Skeleton)],
     }
 
     def __init__(self, estimator=None, *, max_people=3, min_score=0.15, body_radius=0.15,
-                 nms_distance=0.15, nms_overlap=0.5, camera=None, skeleton=K2HGD):
+                 nms_distance=0.15, nms_overlap=0.5, refine=True, camera=None, skeleton=K2HGD):
         self.estimator = estimator
         self.max_people = max_people
         self.min_score = min_score
         self.body_radius = body_radius
         self.nms_distance = nms_distance
         self.nms_overlap = nms_overlap
+        self.refine = refine
         self.camera = camera
         self.skeleton = skeleton
 
@@ -266,15 +275,9 @@ class MultiPersonPose(BaseEstimator):
         for _ in range(P + 1):
             if not len(active):
                 break
-            pred, confidence = self.estimator_.predict(images[active], return_confidence=True)
-            pred, confidence = np.asarray(pred, np.float64), np.asarray(confidence, np.float64)
-            if pred.shape != (len(active), J, 3) or confidence.shape != (len(active), J):
-                raise ValueError(f"the estimator predicts joints of shape {pred.shape} and "
-                                 f"confidences of shape {confidence.shape}; expected "
-                                 f"({len(active)}, {J}, 3) and ({len(active)}, {J}) for "
-                                 f"skeleton={self.skeleton.name!r}")
+            pred, score = self._scored(images[active])
             going = []
-            for i, skeleton, score in zip(active, pred, confidence.mean(axis=1)):
+            for i, skeleton, score in zip(active, pred, score):
                 if not np.isfinite(skeleton).all() or score < self.min_score:
                     continue
                 if not self._repeats(camera.to_world(skeleton),
@@ -286,10 +289,51 @@ class MultiPersonPose(BaseEstimator):
                 if count[i] < P:
                     going.append(i)
             active = np.array(going, dtype=np.intp)
+        if self.refine:
+            self._refine(X, joints, scores, count, camera)
         order = np.argsort(np.where(np.isnan(scores), np.inf, -scores), axis=1, kind="stable")
         joints = np.take_along_axis(joints, order[:, :, None, None], axis=1)
         scores = np.take_along_axis(scores, order, axis=1)
         return (joints, scores) if return_scores else joints
+
+    def _scored(self, images):
+        """The estimator's skeletons of ``images`` and their scores (mean joint confidence)."""
+        J = self.skeleton.n_joints
+        pred, confidence = self.estimator_.predict(images, return_confidence=True)
+        pred, confidence = np.asarray(pred, np.float64), np.asarray(confidence, np.float64)
+        if pred.shape != (len(images), J, 3) or confidence.shape != (len(images), J):
+            raise ValueError(f"the estimator predicts joints of shape {pred.shape} and "
+                             f"confidences of shape {confidence.shape}; expected "
+                             f"({len(images)}, {J}, 3) and ({len(images)}, {J}) for "
+                             f"skeleton={self.skeleton.name!r}")
+        return pred, confidence.mean(axis=1)
+
+    def _refine(self, X, joints, scores, count, camera):
+        """Predict each person of a frame with several again, the others' pixels erased.
+
+        Updates ``joints`` and ``scores`` in place where the new skeleton
+        scores higher and repeats none of the frame's other people.
+        """
+        jobs, images = [], []
+        for i in np.nonzero(count >= 2)[0]:
+            masks = [body_mask(X[i], joints[i, k], camera, skeleton=self.skeleton,
+                               radius=self.body_radius) for k in range(count[i])]
+            for k in range(count[i]):
+                image = np.array(X[i], dtype=np.float32)
+                for other, mask in enumerate(masks):
+                    if other != k:
+                        image[mask] = 0.0
+                jobs.append((i, k))
+                images.append(image)
+        if not jobs:
+            return
+        pred, score = self._scored(np.stack(images))
+        for (i, k), skeleton, new_score in zip(jobs, pred, score):
+            others = [j for j in range(count[i]) if j != k]
+            if (new_score > scores[i, k] and np.isfinite(skeleton).all()
+                    and not self._repeats(camera.to_world(skeleton),
+                                          camera.to_world(joints[i, others]))):
+                joints[i, k], scores[i, k] = skeleton, new_score
 
     def _repeats(self, world, kept):
         """Whether a skeleton (n_joints, 3) repeats one of ``kept`` (n_kept, n_joints, 3)."""

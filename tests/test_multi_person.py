@@ -219,30 +219,48 @@ def test_max_people_caps_the_skeletons(shipped):
 
 
 def test_a_repeat_of_a_kept_skeleton_is_suppressed():
-    class Walking(BaseEstimator):
-        """Predicts one confident skeleton, ``step`` pixels farther right at every call."""
-
-        def __init__(self, step=0.0):
-            self.step = step
-
-        def fit(self, X, y=None):
-            self.calls_ = 0
-            return self
-
-        def predict(self, X, return_confidence=False):
-            joints = np.tile(y_one[0], (len(X), 1, 1))
-            joints[..., 0] += self.step * self.calls_
-            self.calls_ += 1
-            return joints, np.ones((len(X), 19))
-
     X, y_one = make_depth_poses(2, random_state=0)
-    joints, scores = MultiPersonPose(Walking()).fit(X).predict(X, return_scores=True)
+    joints, scores = MultiPersonPose(Walking(y_one[0])).fit(X).predict(X, return_scores=True)
     assert np.isfinite(scores[:, 0]).all() and np.isnan(scores[:, 1:]).all()
-    assert Walking().fit(X).calls_ == 0
+    assert Walking(y_one[0]).fit(X).calls_ == 0
     # 30 pixels is about 0.3 m at this depth: no joint within 0.15 m, three people
-    joints = MultiPersonPose(Walking(step=30.0)).fit(X).predict(X)
+    joints = MultiPersonPose(Walking(y_one[0], step=30.0), refine=False).fit(X).predict(X)
     assert np.isfinite(joints).all()
     np.testing.assert_allclose(joints[0, :, 0, 0] - y_one[0, 0, 0], [0.0, 30.0, 60.0])
+
+
+class Walking(BaseEstimator):
+    """Predicts one skeleton, ``step`` pixels farther right and ``gain`` more confident at
+    every call."""
+
+    def __init__(self, skeleton, step=0.0, gain=0.0):
+        self.skeleton, self.step, self.gain = skeleton, step, gain
+
+    def fit(self, X, y=None):
+        self.calls_ = 0
+        return self
+
+    def predict(self, X, return_confidence=False):
+        joints = np.tile(self.skeleton, (len(X), 1, 1))
+        joints[..., 0] += self.step * self.calls_
+        confidence = np.full((len(X), 19), 0.5 + self.gain * self.calls_)
+        self.calls_ += 1
+        return joints, confidence
+
+
+def test_refine_keeps_a_second_look_only_where_it_scores_higher_and_repeats_nobody():
+    X, y_one = make_depth_poses(1, random_state=0)
+    people = MultiPersonPose(Walking(y_one[0], step=30.0, gain=0.1)).fit(X)
+    joints, scores = people.predict(X, return_scores=True)
+    # rounds find 0, 30 and 60 px (scores 0.5, 0.6, 0.7); the second look (call 3) sees
+    # every person at 90 px with score 0.8: the first person takes it, and the others
+    # would then repeat the first, so they keep their own
+    shift = joints[0, :, 0, 0] - y_one[0, 0, 0]
+    np.testing.assert_allclose(sorted(zip(scores[0], shift)), [(0.6, 30.0), (0.7, 60.0),
+                                                               (0.8, 90.0)])
+    plain = MultiPersonPose(Walking(y_one[0], step=30.0, gain=0.1), refine=False).fit(X)
+    np.testing.assert_allclose(np.sort(plain.predict(X, return_scores=True)[1][0]),
+                               [0.5, 0.6, 0.7])
 
 
 @pytest.mark.parametrize("params, match", [
