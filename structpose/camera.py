@@ -5,7 +5,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["DepthCamera", "KINECT_V2", "KINECT_V2_HALF", "ITOP_CAMERA", "MODEL_UNIT"]
+__all__ = ["DepthCamera", "KINECT_V2", "KINECT_V2_HALF", "ITOP_CAMERA", "MODEL_UNIT", "camera_for"]
 
 MODEL_UNIT = 0.1
 """Metres per unit of the structured model's coordinate frame (decimetres)."""
@@ -181,3 +181,19 @@ ITOP_CAMERA = DepthCamera(fx=1 / 3.50666662e-3, fy=1 / 3.50666662e-3, cx=160.0, 
 """The ITOP depth camera, 320x240 (f ~ 285.17 px). ITOP's world frame has Y up;
 this camera, like all of structpose, has y down, so ``to_world`` returns
 ``(X, -Y, Z)`` of ITOP's ``real_world_coordinates``."""
+
+
+def camera_for(camera, image_shape):
+    """The camera of ``(height, width)`` images: ``camera``, or :data:`KINECT_V2_HALF` when None.
+
+    Raises
+    ------
+    ValueError
+        If the camera describes images of another size.
+    """
+    camera = KINECT_V2_HALF if camera is None else camera
+    if tuple(image_shape) != camera.image_shape:
+        raise ValueError(
+            f"the images are {tuple(image_shape)} (height, width) but the camera is "
+            f"{camera.image_shape}; pass camera=DepthCamera(...) for this image size")
+    return camera

@@ -28,11 +28,11 @@ import numpy as np
 from sklearn.base import BaseEstimator, clone
 from sklearn.utils.validation import check_is_fitted
 
-from .camera import KINECT_V2_HALF, DepthCamera
+from .camera import DepthCamera, camera_for
 from .metrics import multi_person_scores
 from .skeleton import K2HGD, Skeleton
-from .utils.validation import (HasMethods, InstanceOf, Interval, check_depth_images,
-                               check_positive, validate_params)
+from .utils.validation import (HasMethods, InstanceOf, Interval, check_bool,
+                               check_depth_images, check_positive, validate_params)
 
 __all__ = ["MultiPersonPose", "body_mask", "segment_distances"]
 
@@ -236,12 +236,7 @@ class MultiPersonPose(BaseEstimator):
 
     def resolve_camera(self, image_shape):
         """``camera`` (or the default), after checking it describes ``(height, width)`` images."""
-        camera = KINECT_V2_HALF if self.camera is None else self.camera
-        if tuple(image_shape) != camera.image_shape:
-            raise ValueError(f"the images are {tuple(image_shape)} (height, width) but the "
-                             f"camera is {camera.image_shape}; pass camera=DepthCamera(...) "
-                             "for this image size")
-        return camera
+        return camera_for(self.camera, image_shape)
 
     def predict(self, X, return_scores=False):
         """The people of each image.
@@ -264,6 +259,7 @@ class MultiPersonPose(BaseEstimator):
         """
         check_is_fitted(self, "estimator_")
         validate_params(self)
+        check_bool(return_scores, "return_scores")
         X = check_depth_images(X, "X")
         camera = self.resolve_camera(X.shape[1:])
         n, P, J = len(X), self.max_people, self.skeleton.n_joints

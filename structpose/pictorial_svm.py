@@ -22,7 +22,7 @@ from sklearn.base import BaseEstimator, clone
 from sklearn.utils.metaestimators import available_if
 from sklearn.utils.validation import check_is_fitted
 
-from .camera import KINECT_V2_HALF, MODEL_UNIT, DepthCamera
+from .camera import MODEL_UNIT, DepthCamera, camera_for
 from .datasets.base import training_subset
 from .inference import dense_max_sum, mbr_candidates, subgrid_offsets
 from .inference.tree import expanded_weights
@@ -296,12 +296,7 @@ class PictorialStructureSVM(BaseEstimator):
         camera : DepthCamera
             ``camera``, or :data:`~structpose.camera.KINECT_V2_HALF` when None.
         """
-        camera = KINECT_V2_HALF if self.camera is None else self.camera
-        if tuple(image_shape) != camera.image_shape:
-            raise ValueError(
-                f"the images are {tuple(image_shape)} (height, width) but the camera is "
-                f"{camera.image_shape}; pass camera=DepthCamera(...) for this image size")
-        return camera
+        return camera_for(self.camera, image_shape)
 
     # -- helpers ------------------------------------------------------------------
     def _features(self, proposals):

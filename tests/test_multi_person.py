@@ -276,6 +276,8 @@ def test_frames_of_another_size_are_refused(shipped):
     people = MultiPersonPose(FrozenEstimator(shipped)).fit(None)
     with pytest.raises(ValueError, match="camera"):
         people.predict(np.full((1, 100, 120), 2.0, np.float32))
+    with pytest.raises(TypeError, match="return_scores"):
+        people.predict(np.full((1, 212, 256), 2.0, np.float32), return_scores=1)
 
 
 # -- the command line ------------------------------------------------------------------------
