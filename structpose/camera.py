@@ -184,7 +184,9 @@ this camera, like all of structpose, has y down, so ``to_world`` returns
 
 
 def camera_for(camera, image_shape):
-    """The camera of ``(height, width)`` images: ``camera``, or :data:`KINECT_V2_HALF` when None.
+    """The camera of ``(height, width)`` images: ``camera``, or the Kinect v2 at half resolution.
+
+    ``camera=None`` stands for :data:`~structpose.camera.KINECT_V2_HALF`.
 
     Raises
     ------
