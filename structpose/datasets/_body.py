@@ -14,7 +14,7 @@ from ._render import Primitives
 
 __all__ = ["PROPORTIONS", "SHOULDER_DROP_DEG", "TRAINING_RANGES", "HELD_OUT_RANGES", "Subject",
            "sample_subject",
-           "body_primitives", "lowest_point"]
+           "body_primitives", "lowest_point", "extreme_points"]
 
 PROPORTIONS = {
     "spine_lower": 0.09,    # DownSpine -> MiddleSpine
@@ -190,3 +190,14 @@ def lowest_point(prims):
     ell = prims.ell_centre[:, 1] - np.sqrt(
         ((prims.ell_axes[:, 1, :] * prims.ell_radii) ** 2).sum(axis=1))
     return float(min(cones.min(initial=np.inf), ell.min(initial=np.inf)))
+
+
+def extreme_points(prims):
+    """The ends of every ellipsoid's three semi-axes, ``(n_ellipsoids * 6, 3)`` (metres).
+
+    With the joints, the points that must be in view for the whole body to be
+    (head top, torso sides, hands and feet).
+    """
+    ends = np.einsum("ekj,ej,sj->esk", prims.ell_axes, prims.ell_radii,
+                     np.concatenate([np.eye(3), -np.eye(3)]))
+    return (prims.ell_centre[:, None, :] + ends).reshape(-1, 3)

@@ -16,14 +16,14 @@ from sklearn.utils import Bunch
 
 from ..skeleton import K2HGD
 from ..utils.validation import check_positive
-from ._body import body_primitives, lowest_point, sample_subject
+from ._body import body_primitives, extreme_points, lowest_point, sample_subject
 from ._noise import sensor_noise
 from ._poses import LIMITS, forward_kinematics, sample_pose
 from ._render import render
 from ._scene import sample_layout
 from ._sensor import sensor_model
 from .synthetic import (check_bodies, check_camera, check_difficulty, check_sensor, draw_pose,
-                        hard_share, place, sample_seeds, visibility)
+                        hard_share, place, render_chunks, sample_seeds, visibility)
 
 __all__ = ["make_multi_person_poses", "make_depth_sequences", "MAX_PEOPLE"]
 
@@ -35,8 +35,7 @@ def _parallel(render_chunk, seeds, n_jobs, *args):
     """``render_chunk(seeds, *args)`` over chunks of ``seeds``, the samples in order."""
     if effective_n_jobs(n_jobs) == 1:
         return render_chunk(seeds, *args)
-    chunks = [c for c in np.array_split(np.arange(len(seeds)),
-                                        min(len(seeds), 4 * effective_n_jobs(n_jobs))) if len(c)]
+    chunks = render_chunks(len(seeds), n_jobs)
     results = Parallel(n_jobs=n_jobs)(delayed(render_chunk)([seeds[i] for i in chunk], *args)
                                       for chunk in chunks)
     return [sample for result in results for sample in result]
@@ -74,20 +73,17 @@ def _draw_group_scene(rng, camera, level, n_people, held_out, sensor, distance):
         hard, subject, category, angles, joints, frames = draw_pose(rng, level, held_out)
         body = body_primitives(joints, frames, subject)
         lift = np.array([0.0, -lowest_point(body), 0.0])
-        extremes = (body.ell_centre[:, None, :]
-                    + np.einsum("ekj,ej,sj->esk", body.ell_axes, body.ell_radii,
-                                np.concatenate([np.eye(3), -np.eye(3)]))).reshape(-1, 3)
         drawn.append((hard, subject.height, category, joints + lift,
-                      body.transformed(np.eye(3), lift), extremes + lift))
+                      body.transformed(np.eye(3), lift), extreme_points(body) + lift))
     rotations, offsets, yaws = sample_layout(rng, [d[3] for d in drawn], level,
                                              [d[0] for d in drawn])
     group = [(d, rotation, offset, yaw) for d, rotation, offset, yaw
              in zip(drawn, rotations, offsets, yaws) if rotation is not None]
     joints = [d[3] @ rotation.T + offset for d, rotation, offset, _ in group]
     extremes = [d[5] @ rotation.T + offset for d, rotation, offset, _ in group]
-    keep = np.concatenate(joints + extremes)
     placement, scenery, wall = place(rng, camera, level, group[0][0][0], np.concatenate(joints),
-                                      keep, np.concatenate(joints), sensor, distance)
+                                     np.concatenate(extremes), np.concatenate(joints), sensor,
+                                     distance)
     if n_people == 0:
         group, joints = [], []
     bodies = [d[4].transformed(placement.rotation @ rotation,

@@ -17,7 +17,7 @@ from sklearn.utils import Bunch, check_random_state
 from ..camera import KINECT_V2, KINECT_V2_HALF, DepthCamera
 from ..skeleton import K2HGD
 from ..utils.validation import check_choice, check_positive
-from ._body import body_primitives, lowest_point, sample_subject
+from ._body import body_primitives, extreme_points, lowest_point, sample_subject
 from ._noise import sensor_noise
 from ._poses import LIMITS, forward_kinematics, sample_pose
 from ._render import render
@@ -128,11 +128,8 @@ def _draw_scene(rng, camera, level, held_out=False, sensor="kinect_v2", distance
     joints = joints + lift
     body = body.transformed(np.eye(3), lift)
     # The whole body must be seen: joints and each ellipsoid's extreme points.
-    extremes = (body.ell_centre[:, None, :]
-                + np.einsum("ekj,ej,sj->esk", body.ell_axes, body.ell_radii,
-                            np.concatenate([np.eye(3), -np.eye(3)])))
-    placement, scenery, wall = place(rng, camera, level, hard, joints,
-                                     extremes.reshape(-1, 3), joints, sensor, distance)
+    placement, scenery, wall = place(rng, camera, level, hard, joints, extreme_points(body),
+                                     joints, sensor, distance)
     scene = body.transformed(placement.rotation, placement.translation) + scenery
     meta = _meta(subject.height, subject.build, category, hard, placement, wall)
     return scene, placement.to_camera(joints), meta, angles
@@ -425,6 +422,12 @@ def make_depth_poses(n_samples=100, *, image_shape=(212, 256), camera=None,
                           return_info=return_info, n_jobs=n_jobs)
 
 
+def render_chunks(n_samples, n_jobs):
+    """The samples' indices in chunks for ``n_jobs`` workers: about four chunks per worker."""
+    return [c for c in np.array_split(np.arange(n_samples),
+                                      min(n_samples, 4 * effective_n_jobs(n_jobs))) if len(c)]
+
+
 def sample_seeds(n_samples, random_state):
     """One independent seed per sample: sample ``i``'s is the same whatever ``n_samples``."""
     entropy = check_random_state(random_state).randint(0, 2 ** 32, size=4, dtype=np.uint64)
@@ -456,9 +459,7 @@ def render_samples(seeds, camera, level, *, held_out=False, smooth=False, sensor
         for i, seed in enumerate(seeds):
             store(i, _render_sample(seed, camera, level, held_out, sensor, distance, smooth))
     else:
-        chunks = [c for c in np.array_split(np.arange(n_samples),
-                                            min(n_samples, 4 * effective_n_jobs(n_jobs)))
-                  if len(c)]
+        chunks = render_chunks(n_samples, n_jobs)
         results = Parallel(n_jobs=n_jobs)(
             delayed(_render_chunk)([seeds[i] for i in chunk], camera, level, held_out, sensor,
                                    distance, smooth)
