@@ -25,6 +25,7 @@ _MAX_TRIES = 60
 _LAYOUT_TRIES = 30
 _PERSONAL_SPACE = 0.5    # metres between two people's hip centres on the floor plan
 _CONTACT = 0.2           # metres between any two joints of two people on the floor plan
+_HIP = 4                 # K2HGD's DownSpine, the hip centre
 
 
 def _rot(axis, deg):
@@ -217,38 +218,35 @@ def sample_layout(rng, skeletons, difficulty, hard):
         yaw = _person_yaw(rng, difficulty, is_hard) if k else 0.0
         rotation = _rot(1, yaw)
         plan = (joints @ rotation.T)[:, [0, 2]]
-        hip = plan[4]
-        offset = None
-        for _ in range(_LAYOUT_TRIES if k else 1):
-            if not k:
-                offset = np.zeros(2)
-                break
-            anchor = placed[rng.integers(len(placed))][4]
-            if rng.random() < 0.3:
-                step = np.array([rng.uniform(-0.5, 0.5), -rng.uniform(0.8, 1.6)])
-            else:
-                step = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(0.6, 1.3),
-                                 rng.uniform(-0.5, 0.5)])
-            candidate = anchor + step - hip
-            moved = plan + candidate
-            if all(np.linalg.norm(moved[4] - other[4]) >= _PERSONAL_SPACE
-                   and np.linalg.norm(moved[:, None] - other[None], axis=-1).min() >= _CONTACT
-                   for other in placed):
-                offset = candidate
-                break
-        if offset is None:
-            rotations.append(None)
-            offsets.append(None)
-            yaws.append(None)
-            continue
-        placed.append(plan + offset)
-        rotations.append(rotation)
+        offset = _free_spot(rng, plan, placed) if k else np.zeros(2)
+        if offset is not None:
+            placed.append(plan + offset)
+        rotations.append(None if offset is None else rotation)
         offsets.append(offset)
-        yaws.append(float(yaw))
-    centre = np.mean([plan[4] for plan in placed], axis=0)
+        yaws.append(None if offset is None else float(yaw))
+    centre = np.mean([plan[_HIP] for plan in placed], axis=0)
     offsets = [None if o is None else np.array([o[0] - centre[0], 0.0, o[1] - centre[1]])
                for o in offsets]
     return rotations, offsets, yaws
+
+
+def _free_spot(rng, plan, placed):
+    """A floor offset (2,) putting floor plan ``plan`` beside or behind one of ``placed``,
+    clear of all of them; None after :data:`_LAYOUT_TRIES` draws."""
+    for _ in range(_LAYOUT_TRIES):
+        anchor = placed[rng.integers(len(placed))][_HIP]
+        if rng.random() < 0.3:
+            step = np.array([rng.uniform(-0.5, 0.5), -rng.uniform(0.8, 1.6)])
+        else:
+            step = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(0.6, 1.3),
+                             rng.uniform(-0.5, 0.5)])
+        offset = anchor + step - plan[_HIP]
+        moved = plan + offset
+        if all(np.linalg.norm(moved[_HIP] - other[_HIP]) >= _PERSONAL_SPACE
+               and np.linalg.norm(moved[:, None] - other[None], axis=-1).min() >= _CONTACT
+               for other in placed):
+            return offset
+    return None
 
 
 def _floor_box(rng, x, z, height):
