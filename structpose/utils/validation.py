@@ -274,23 +274,6 @@ def check_bool(value, name):
     return bool(value)
 
 
-RUNTIME_METHODS = ("heatmaps", "embed", "match")
-"""What a network runtime offers in place of the fitted torch networks (e.g.
-:class:`structpose.export.OnnxRuntime`): ``heatmaps(depth)`` for the FCN,
-``embed(patches)`` and ``match(candidates, templates)`` for the two-tower
-network, each on and to CPU torch tensors."""
-
-
-def check_runtime(runtime):
-    """``runtime`` checked to offer :data:`RUNTIME_METHODS`; returned."""
-    missing = [name for name in RUNTIME_METHODS if not callable(getattr(runtime, name, None))]
-    if missing:
-        raise TypeError(f"runtime must offer {', '.join(f'{n}()' for n in RUNTIME_METHODS)} "
-                        f"(e.g. structpose.export.OnnxRuntime), got {type(runtime).__name__} "
-                        f"without {', '.join(missing)}")
-    return runtime
-
-
 class Interval:
     """A rule admitting finite numbers of one kind in a range.
 
@@ -390,6 +373,24 @@ class HasMethods:
 
     def describe(self):
         return "an object with " + ", ".join(f"{name}()" for name in self.methods)
+
+
+RUNTIME_METHODS = ("heatmaps", "embed", "match")
+"""What a network runtime offers in place of the fitted torch networks (e.g.
+:class:`structpose.export.OnnxRuntime`): ``heatmaps(depth)`` for the FCN,
+``embed(patches)`` and ``match(candidates, templates)`` for the two-tower
+network, each on and to CPU torch tensors."""
+
+
+def check_runtime(runtime):
+    """``runtime`` checked to offer :data:`RUNTIME_METHODS`; returned."""
+    if not HasMethods(*RUNTIME_METHODS).admits(runtime):
+        missing = [name for name in RUNTIME_METHODS
+                   if not callable(getattr(runtime, name, None))]
+        raise TypeError(f"runtime must offer {', '.join(f'{n}()' for n in RUNTIME_METHODS)} "
+                        f"(e.g. structpose.export.OnnxRuntime), got {type(runtime).__name__} "
+                        f"without {', '.join(missing)}")
+    return runtime
 
 
 def _rule(rule):
