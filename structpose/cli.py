@@ -579,6 +579,7 @@ class _Predictor:
             from .multi_person import MultiPersonPose
 
             self.people = MultiPersonPose(FrozenEstimator(model), max_people=max_people,
+                                          camera=_model_camera(model),
                                           skeleton=self.skeleton).fit(None)
 
     def records(self, names, depths):
