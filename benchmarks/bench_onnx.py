@@ -29,7 +29,7 @@ from structpose.pretrained import load_pretrained
 
 
 def per_image(function, X, repeats=3):
-    function(X[:8])          # warm-up: first calls compile kernels and plan sessions
+    function(X[:8])          # warm-up: first calls compile kernels and plan the graphs
     best = np.inf
     for _ in range(repeats):
         start = time.perf_counter()

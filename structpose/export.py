@@ -181,7 +181,7 @@ def export_onnx(model, folder, *, overwrite=False):
 
 
 class OnnxRuntime:
-    """ONNX Runtime sessions of an :func:`export_onnx` folder, in place of the torch networks.
+    """The graphs of an :func:`export_onnx` folder, run by ONNX Runtime in place of torch.
 
     Pass it as ``runtime`` to ``StructPose.predict`` (and the stages'
     ``transform``); it offers ``heatmaps``, ``embed`` and ``match`` on CPU
@@ -194,7 +194,7 @@ class OnnxRuntime:
     providers : list of str, default=None
         ONNX Runtime execution providers; None: ``["CPUExecutionProvider"]``.
     n_threads : int, default=None
-        Threads per session (``intra_op_num_threads``); None: ONNX Runtime's
+        Threads per graph (``intra_op_num_threads``); None: ONNX Runtime's
         choice (the physical cores).
 
     Raises
@@ -229,9 +229,9 @@ class OnnxRuntime:
             options.intra_op_num_threads = int(n_threads)
         providers = ["CPUExecutionProvider"] if providers is None else list(providers)
         self.folder, self.manifest = folder, manifest
-        self.sessions = {name: onnxruntime.InferenceSession(str(folder / name), options,
-                                                            providers=providers)
-                         for name in ONNX_FILES}
+        self.graphs = {name: onnxruntime.InferenceSession(str(folder / name), options,
+                                                          providers=providers)
+                       for name in ONNX_FILES}
 
     def check_model(self, model):
         """Raise a ValueError unless the export was made from ``model``'s networks."""
@@ -246,7 +246,7 @@ class OnnxRuntime:
     def _run(self, name, **inputs):
         arrays = {key: np.ascontiguousarray(value.detach().cpu().numpy(), dtype=np.float32)
                   for key, value in inputs.items()}
-        return torch.from_numpy(self.sessions[name].run(None, arrays)[0])
+        return torch.from_numpy(self.graphs[name].run(None, arrays)[0])
 
     def heatmaps(self, depth):
         """The FCN: depth (batch, 1, height, width) metres -> heat maps (batch, n_parts, h, w)."""
