@@ -34,9 +34,9 @@ class OneEuroFilter:
         Back-projects ``(u, v, depth)`` to metres and projects the result back.
     fps : float, default=30.0
         Frames per second of the stream (Kinect v2: 30).
-    min_cutoff : float, default=0.25
+    min_cutoff : float, default=4.0
         Hz: the cut-off of a still joint (lower: smoother, more lag).
-    beta : float, default=10.0
+    beta : float, default=3.0
         Per metre: how fast the cut-off (Hz) grows with the joint's speed
         (m/s); higher: less lag on fast motion, more jitter kept.
     d_cutoff : float, default=1.0
@@ -47,7 +47,7 @@ class OneEuroFilter:
     (``benchmarks/bench_temporal.py``).
     """
 
-    def __init__(self, camera, *, fps=30.0, min_cutoff=0.25, beta=10.0, d_cutoff=1.0):
+    def __init__(self, camera, *, fps=30.0, min_cutoff=4.0, beta=3.0, d_cutoff=1.0):
         if not isinstance(camera, DepthCamera):
             raise TypeError(f"camera must be a DepthCamera, got {type(camera).__name__}")
         for name, value in (("fps", fps), ("min_cutoff", min_cutoff), ("d_cutoff", d_cutoff)):
@@ -99,7 +99,7 @@ class OneEuroFilter:
         return out[0] if single else out
 
 
-def smooth_joints(joints, camera, *, fps=30.0, min_cutoff=0.25, beta=10.0, d_cutoff=1.0):
+def smooth_joints(joints, camera, *, fps=30.0, min_cutoff=4.0, beta=3.0, d_cutoff=1.0):
     """One Euro filtering of one sequence of skeletons (see :class:`OneEuroFilter`).
 
     Parameters

@@ -273,7 +273,7 @@ def _render_sequence(seed, camera, level, n_frames, step, held_out, sensor, dist
         lift = np.array([0.0, -lowest_point(body), 0.0])
         bodies.append(body.transformed(np.eye(3), lift))
         skeletons.append(joints + lift)
-        extremes.append(body.ell_centre + lift)
+        extremes.append(extreme_points(body) + lift)
     skeletons = np.array(skeletons)
     # one camera and room for the whole sequence, every frame's body in view
     placement, scenery, wall = place(rng, camera, level, hard, skeletons.reshape(-1, 3),
