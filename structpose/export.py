@@ -21,6 +21,7 @@ The folder holds:
   shape, and each graph's SHA-256, checked on loading.
 """
 
+import copy
 import hashlib
 import json
 import logging
@@ -152,8 +153,9 @@ def export_onnx(model, folder, *, overwrite=False):
                               "to replace it")
     folder.mkdir(parents=True, exist_ok=True)
     height, width = model.image_shape_
-    fcn = fold_batch_norm(model.proposer_.network_.to("cpu")).eval()
-    matchnet = model.appearance_.network_.to("cpu").eval()
+    # copies on the CPU: the model's own networks keep their device and mode
+    fcn = fold_batch_norm(model.proposer_.network_).to("cpu").eval()
+    matchnet = copy.deepcopy(model.appearance_.network_).to("cpu").eval()
     templates = model.appearance_.templates_
     batch, m = torch.export.Dim("batch"), torch.export.Dim("m")
     side = torch.export.Dim("side", min=matchnet.patch_size)

@@ -121,3 +121,15 @@ def test_cli_export_and_predict_with_onnx(exported, hard, tmp_path, capsys):
     assert main(["predict", "--stream", str(tmp_path / "frames.npy"), "--onnx", str(out),
                  "--max-people", "2"]) != 0
     assert "does not apply with --max-people" in capsys.readouterr().err
+
+
+def test_export_leaves_the_model_s_networks_as_they_were(exported, tmp_path):
+    from structpose.export import export_onnx
+
+    model = copy.deepcopy(exported[0])
+    model.appearance_.network_.train()
+    before = {k: v.clone() for k, v in model.proposer_.network_.state_dict().items()}
+    export_onnx(model, tmp_path / "again")
+    assert model.appearance_.network_.training          # its mode, not the export's eval
+    after = model.proposer_.network_.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)   # batch norm not folded in
